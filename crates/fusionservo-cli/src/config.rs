@@ -15,9 +15,9 @@ use std::path::{Path, PathBuf};
 /// A world-frame camera pose `(x, y, z, φ, θ, ψ)`, m and rad.
 pub type Pose = [f64; 6];
 
-/// Which ground-truth oracle chooses the twist.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
+/// Who chooses the twist: a ground-truth oracle, or a learned policy file run in embedded Python.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
 pub enum ControllerKind {
     /// Position-based visual servoing.
     Pbvs,
@@ -25,16 +25,45 @@ pub enum ControllerKind {
     Label,
     /// IBVS on the corners of a virtual square on the plane.
     Ibvs,
+    /// An exported policy (`.onnx` or TorchScript `.pt`), loaded by `fusionservo.policy`.
+    Policy(PathBuf),
 }
 
 impl ControllerKind {
-    /// The name used in logs, file names and the summary.
-    pub fn as_str(&self) -> &'static str {
+    /// The name used in logs and the summary: the oracle's name or the policy's path.
+    pub fn name(&self) -> String {
         match self {
-            ControllerKind::Pbvs => "pbvs",
-            ControllerKind::Label => "label",
-            ControllerKind::Ibvs => "ibvs",
+            ControllerKind::Pbvs => "pbvs".into(),
+            ControllerKind::Label => "label".into(),
+            ControllerKind::Ibvs => "ibvs".into(),
+            ControllerKind::Policy(path) => path.to_string_lossy().into_owned(),
         }
+    }
+
+    /// The name as a file-name part: characters other than letters, digits, `-`, `_` and `.`
+    /// become `_` (as `fusionservo servo` names its MCAP files).
+    pub fn file_name(&self) -> String {
+        self.name().chars().map(|c| if c.is_alphanumeric() || "-_.".contains(c) { c } else { '_' }).collect()
+    }
+}
+
+impl TryFrom<String> for ControllerKind {
+    type Error = String;
+
+    fn try_from(s: String) -> Result<Self, String> {
+        match s.as_str() {
+            "pbvs" => Ok(ControllerKind::Pbvs),
+            "label" => Ok(ControllerKind::Label),
+            "ibvs" => Ok(ControllerKind::Ibvs),
+            _ if s.ends_with(".onnx") || s.ends_with(".pt") => Ok(ControllerKind::Policy(PathBuf::from(s))),
+            _ => Err(format!("controller is \"{s}\"; expected \"pbvs\", \"label\", \"ibvs\" or a .onnx / .pt policy file")),
+        }
+    }
+}
+
+impl From<ControllerKind> for String {
+    fn from(c: ControllerKind) -> String {
+        c.name()
     }
 }
 
@@ -55,7 +84,7 @@ pub enum RobotKind {
 pub struct Config {
     /// Dataset folder written by `fusionservo generate`.
     pub dataset: PathBuf,
-    /// The oracle.
+    /// The oracle or the policy file.
     pub controller: ControllerKind,
     /// Controller gain λ.
     #[serde(default = "default_lambda")]
@@ -115,6 +144,9 @@ impl Config {
         let base = path.parent().unwrap_or(Path::new(""));
         config.dataset = base.join(&config.dataset);
         config.out = base.join(&config.out);
+        if let ControllerKind::Policy(policy) = &mut config.controller {
+            *policy = base.join(&*policy);
+        }
         config.validate().map_err(|e| format!("config {}: {e}", path.display()))?;
         Ok(config)
     }
@@ -146,13 +178,14 @@ impl Config {
         })
     }
 
-    /// A fresh controller for one episode in `scene`.
-    pub fn controller(&self, scene: &PlanarScene) -> Box<dyn Controller> {
-        match self.controller {
+    /// A fresh oracle for one episode in `scene`; `None` for a policy, which runs in Python.
+    pub fn oracle(&self, scene: &PlanarScene) -> Option<Box<dyn Controller + Send>> {
+        Some(match self.controller {
             ControllerKind::Pbvs => Box::new(PoseController::new(PoseLaw::Pbvs, self.lambda)),
             ControllerKind::Label => Box::new(PoseController::new(PoseLaw::Label, self.lambda)),
             ControllerKind::Ibvs => Box::new(IbvsController::on_scene(scene, IBVS_SIDE, self.lambda, Interaction::Current)),
-        }
+            ControllerKind::Policy(_) => return None,
+        })
     }
 }
 
@@ -174,6 +207,15 @@ mod tests {
         let c = parse(r#"{"dataset": "d", "controller": "ibvs", "starts": [[0, 0, 1, 3, 0, 0]], "out": "o"}"#).unwrap();
         assert_eq!((c.lambda, c.robot, c.desired, c.mcap, c.image_every), (0.25, RobotKind::Ur5, None, true, 1));
         assert_eq!((c.dt, c.max_steps), (0.04, 1000));
+    }
+
+    #[test]
+    fn a_policy_file_is_a_controller_named_by_its_path() {
+        let c = parse(r#"{"dataset": "d", "controller": "runs/a b/model.onnx", "starts": [[0, 0, 1, 3, 0, 0]], "out": "o"}"#).unwrap();
+        assert_eq!(c.controller, ControllerKind::Policy("runs/a b/model.onnx".into()));
+        assert_eq!((c.controller.name().as_str(), c.controller.file_name().as_str()), ("runs/a b/model.onnx", "runs_a_b_model.onnx"));
+        assert_eq!(serde_json::to_value(&c).unwrap()["controller"], "runs/a b/model.onnx");
+        assert_eq!(serde_json::to_value(parse(r#"{"dataset": "d", "controller": "ibvs", "starts": [[0, 0, 1, 3, 0, 0]], "out": "o"}"#).unwrap()).unwrap()["controller"], "ibvs");
     }
 
     #[test]

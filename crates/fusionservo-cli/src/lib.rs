@@ -1,6 +1,7 @@
 //! `fusionservo-loop`, the headless closed loop of issue 6: the episodes of `fusionservo servo`
-//! with the Rust controllers (`fusionservo-sim`), driven by a JSON config file instead of
-//! Python. [`run`] is the whole program; the binary only parses its argument and prints.
+//! with the Rust oracles (`fusionservo-sim`) or a learned policy in embedded Python
+//! ([`policy`]), driven by a JSON config file. [`run`] is the whole program; the binary only
+//! parses its argument and prints.
 //!
 //! The `--help` text, which documents every config field:
 //!
@@ -10,8 +11,11 @@
 
 pub mod config;
 pub mod dataset;
+pub mod policy;
 
-use config::{pose_matrix, Config, Pose};
+use config::{pose_matrix, Config, ControllerKind, Pose};
+use fusionservo_sim::controller::Controller;
+use policy::Policy;
 use fusionservo_core::Mat4;
 use fusionservo_sim::episode::{EpisodeMetrics, StopReason};
 use fusionservo_sim::mcap_log::{EpisodeMeta, McapEpisodeWriter};
@@ -141,29 +145,45 @@ pub fn run(config_path: &Path) -> Result<Summary, String> {
         })
         .collect::<Result<Vec<_>, String>>()?;
 
+    let policy = match &config.controller {
+        ControllerKind::Policy(path) => Some(Policy::load(path, config.controller.name())?),
+        _ => None,
+    };
+
     let mcap_dir = config.out.join("mcap");
     let folder = if config.mcap { &mcap_dir } else { &config.out };
     std::fs::create_dir_all(folder)
         .map_err(|e| format!("cannot create the output folder {}: {e}; expected a writable path", folder.display()))?;
     let scenario = config_path.file_stem().map_or_else(String::new, |s| s.to_string_lossy().into_owned());
-    let episodes = robots
-        .into_par_iter()
-        .enumerate()
-        .map(|(index, mut robot)| {
-            let mcap = config.mcap.then(|| mcap_dir.join(format!("{}_{index:03}.mcap", config.controller.as_str())));
-            let episode = run_one(&config, scene, robot.as_mut(), &desired, mcap.as_deref(), &scenario)
-                .map_err(|e| format!("episode {index} (starts[{index}]): {e}"))?;
-            Ok(EpisodeRow {
-                index,
-                start: config.starts[index],
-                controller: episode.controller,
-                stop_reason: episode.stop_reason,
-                stop_detail: episode.stop_detail,
-                metrics: episode.metrics,
-                mcap,
-            })
+    let row = |index: usize, robot: &mut dyn Robot, controller: &mut dyn Controller| {
+        let mcap = config.mcap.then(|| mcap_dir.join(format!("{}_{index:03}.mcap", config.controller.file_name())));
+        let episode = run_one(&config, scene, robot, controller, &desired, mcap.as_deref(), &scenario)
+            .map_err(|e| format!("episode {index} (starts[{index}]): {e}"))?;
+        Ok(EpisodeRow {
+            index,
+            start: config.starts[index],
+            controller: episode.controller,
+            stop_reason: episode.stop_reason,
+            stop_detail: episode.stop_detail,
+            metrics: episode.metrics,
+            mcap,
         })
-        .collect::<Result<Vec<_>, String>>()?;
+    };
+    let episodes = match &policy {
+        // The interpreter runs one policy call at a time: its episodes go one after the other.
+        Some(policy) => {
+            let mut robots = robots;
+            policy.episodes(robots.len(), |i, controller| row(i, robots[i].as_mut(), controller))?
+        }
+        None => robots
+            .into_par_iter()
+            .enumerate()
+            .map(|(index, mut robot)| {
+                let mut oracle = config.oracle(scene).expect("not a policy");
+                row(index, robot.as_mut(), oracle.as_mut())
+            })
+            .collect::<Result<Vec<_>, String>>()?,
+    };
 
     let summary = Summary { aggregate: Aggregate::of(&episodes), config, scenario, episodes };
     write_json(&summary.config.out.join(SUMMARY), &summary)?;
@@ -181,21 +201,18 @@ fn run_one(
     config: &Config,
     scene: &PlanarScene,
     robot: &mut dyn Robot,
+    controller: &mut dyn Controller,
     desired: &Mat4,
     mcap: Option<&Path>,
     scenario: &str,
 ) -> Result<Episode, String> {
-    let mut controller = config.controller(scene);
     let loop_config = config.loop_config();
     let Some(path) = mcap else {
-        return run_episode(scene, robot, controller.as_mut(), desired, &loop_config, None);
+        return run_episode(scene, robot, controller, desired, &loop_config, None);
     };
-    let meta = EpisodeMeta {
-        image_every: config.image_every,
-        ..EpisodeMeta::new(config.controller.as_str(), scenario, *desired, config.dt)
-    };
+    let meta = EpisodeMeta { image_every: config.image_every, ..EpisodeMeta::new(controller.name(), scenario, *desired, config.dt) };
     let mut writer = McapEpisodeWriter::create(path, &meta)?;
-    let episode = run_episode(scene, robot, controller.as_mut(), desired, &loop_config, Some(&mut writer))?;
+    let episode = run_episode(scene, robot, controller, desired, &loop_config, Some(&mut writer))?;
     writer.finish(&episode.metrics)?;
     Ok(episode)
 }

@@ -135,7 +135,7 @@ fn bad_controller_lists_the_controllers() {
         "bad_controller",
         serde_json::json!({"dataset": "data", "controller": "pid", "starts": starts(), "out": "out"}),
     );
-    assert!(err.contains("unknown variant `pid`, expected one of `pbvs`, `label`, `ibvs`"), "{err}");
+    assert!(err.contains(r#"controller is "pid"; expected "pbvs", "label", "ibvs" or a .onnx / .pt policy file"#), "{err}");
 }
 
 #[test]

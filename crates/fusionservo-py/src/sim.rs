@@ -4,8 +4,9 @@
 use crate::batch::{map_rows, Rows};
 use crate::scene::{build_scene, mat4, SceneArgs};
 use fusionservo_core::ibvs::Interaction;
-use fusionservo_core::{GeometryError, Mat4, Vec6};
-use fusionservo_sim::controller::{Controller, IbvsController, Observation, PoseController, PoseLaw};
+use fusionservo_core::{GeometryError, Mat4};
+use fusionservo_pycontroller::PyController;
+use fusionservo_sim::controller::{Controller, IbvsController, PoseController, PoseLaw};
 use fusionservo_sim::mcap_log::{EpisodeMeta, McapEpisodeWriter};
 use fusionservo_sim::robot::{FreeCamera, Robot, Ur5Arm, Ur5Config};
 use fusionservo_sim::servo_loop::{run_episode, Episode, LoopConfig};
@@ -105,47 +106,6 @@ fn oracle(name: &str, lam: f64, scene: &PlanarScene, ibvs_side: f64, interaction
             Ok(Box::new(IbvsController::on_scene(scene, ibvs_side, lam, kind)))
         }
         other => Err(format!("controller must be 'pbvs', 'label', 'ibvs' or a callable, got '{other}'")),
-    }
-}
-
-/// A Python callable `(current_rgb, desired_rgb) -> 6 floats` as a controller.
-struct PyController<'py> {
-    py: Python<'py>,
-    callable: Bound<'py, PyAny>,
-    name: String,
-    desired: Option<Bound<'py, PyAny>>,
-}
-
-impl Controller for PyController<'_> {
-    fn name(&self) -> String {
-        self.name.clone()
-    }
-
-    fn command(&mut self, obs: &Observation<'_>) -> Result<Vec6, String> {
-        let shape = (obs.height, obs.width, 3);
-        let to_array = |data: &[u8]| -> Result<Bound<'_, PyAny>, String> {
-            let a = Array3::from_shape_vec(shape, data.to_vec()).map_err(|e| e.to_string())?;
-            Ok(a.into_pyarray(self.py).into_any())
-        };
-        if self.desired.is_none() {
-            self.desired = Some(to_array(obs.desired_image)?);
-        }
-        let current = to_array(obs.image)?;
-        let out = self
-            .callable
-            .call1((current, self.desired.as_ref().expect("set above")))
-            .map_err(|e| format!("policy raised: {e}"))?;
-        let v: Vec<f64> = out
-            .call_method0("__array__")
-            .and_then(|a| a.call_method1("reshape", (-1,)))
-            .and_then(|a| a.call_method0("tolist"))
-            .and_then(|l| l.extract())
-            .or_else(|_| out.extract())
-            .map_err(|_| format!("policy must return 6 numbers, got {out}"))?;
-        if v.len() != 6 {
-            return Err(format!("policy must return 6 numbers, got {}", v.len()));
-        }
-        Ok(Vec6::from_row_slice(&v))
     }
 }
 
@@ -282,10 +242,7 @@ fn run_policy_episode<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let scene_r = build_scene(&scene)?;
     let (start, desired) = (mat4(&start, "start")?, mat4(&desired, "desired")?);
-    if !policy.is_callable() {
-        return Err(PyValueError::new_err("policy must be callable (current_rgb, desired_rgb) -> 6 floats"));
-    }
-    let mut controller = PyController { py, callable: policy, name, desired: None };
+    let mut controller = PyController::new(policy, name)?;
     let mcap = mcap_path.as_deref().map(|p| (p, scenario, image_every));
     let (e, p) = episode(&scene_r, &settings, &mut controller, &start, &desired, mcap).map_err(value_error)?;
     to_dict(py, &e, scene_r.height(), scene_r.width(), p)

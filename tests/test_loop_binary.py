@@ -1,0 +1,105 @@
+"""The headless binary ``fusionservo-loop`` (built here by cargo) running an exported policy in
+embedded Python: the same episodes as ``fusionservo.servo``, and clear errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from fusionservo import servo
+from fusionservo.export import export
+from fusionservo.maps import MapSpec, compute_maps
+from fusionservo.train import train
+from test_learning_fixtures import make_dataset
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def binary() -> Path:
+    if shutil.which("cargo") is None:
+        pytest.skip("cargo is not installed")
+    subprocess.run(["cargo", "build", "-q", "-p", "fusionservo-cli"], cwd=ROOT, check=True)
+    meta = subprocess.run(["cargo", "metadata", "--format-version", "1", "--no-deps"], cwd=ROOT, check=True,
+                          capture_output=True, text=True)
+    return Path(json.loads(meta.stdout)["target_directory"]) / "debug" / "fusionservo-loop"
+
+
+@pytest.fixture(scope="module")
+def policy(tmp_path_factory):
+    """A SURF-fused policy from a one-epoch run, exported to ONNX, and its dataset."""
+    root = tmp_path_factory.mktemp("loop-binary")
+    ds = make_dataset(root / "ds", n=12, size=40)
+    compute_maps(ds, MapSpec("surf"), progress=False)
+    run = train({"data": ds.root, "preset": "cpu", "arch": "ribeiro", "input_size": 32, "batch_size": 8,
+                 "train_pairs_per_epoch": 16, "val_pairs": 8, "epochs": 1, "progress": False, "maps": ["surf"],
+                 "out": root / "run"})
+    return export(run, "onnx"), ds
+
+
+def run_binary(binary: Path, config: dict, folder: Path, env: dict | None = None) -> subprocess.CompletedProcess:
+    path = folder / "episodes.json"
+    path.write_text(json.dumps(config))
+    return subprocess.run([str(binary), str(path)], capture_output=True, text=True, env=env or os.environ.copy())
+
+
+def test_embedded_policy_gives_the_episodes_of_the_python_api(binary, policy, tmp_path):
+    model, ds = policy
+    starts = servo.start_poses(ds.scene(), 2, seed=11)
+    config = {"dataset": str(ds.root), "controller": str(model), "starts": starts.tolist(), "max_steps": 12,
+              "out": "out", "image_every": 4}
+    done = run_binary(binary, config, tmp_path)
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    assert len(lines) == 3 and lines[2].startswith("2 episodes success_rate=")
+
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    expected = servo.run_episodes(ds.scene(), servo.load_controller(str(model)), starts,
+                                  settings=servo.LoopSettings(max_steps=12))
+    for row, want in zip(summary["episodes"], expected):
+        assert row["controller"] == str(model)
+        assert row["stop_reason"] == want.stop_reason
+        m = row["metrics"]
+        # The same renderer, maps, network and kinematics on both paths: the same trajectory.
+        assert m["steps"] == want.metrics["steps"]
+        assert m["final_translation_error_m"] == pytest.approx(want.metrics["final_translation_error_m"], rel=1e-9, abs=1e-12)
+        assert m["final_rotation_error_rad"] == pytest.approx(want.metrics["final_rotation_error_rad"], rel=1e-9, abs=1e-12)
+        assert m["final_pixel_mse"] == pytest.approx(want.metrics["final_pixel_mse"], rel=1e-9)
+        with open(row["mcap"], "rb") as f:
+            twists = [json.loads(msg.data) for _, ch, msg in make_reader(f).iter_messages(topics=["/servo/twist"])]
+        # Step 0 (the start, zero twist) and one per command, equal to the Python API's commands.
+        logged = np.array([[t["commanded"][k] for k in ("vx", "vy", "vz", "wx", "wy", "wz")] for t in twists])
+        np.testing.assert_allclose(logged, want.commanded_twist, rtol=1e-9, atol=1e-15)
+    assert Path(summary["episodes"][0]["mcap"]).name.endswith("model.onnx_000.mcap")
+    # The policy moved the camera.
+    assert np.abs(expected[0].commanded_twist[1]).max() > 0
+
+
+def test_policy_errors_exit_2_and_write_nothing(binary, policy, tmp_path):
+    model, ds = policy
+    base = {"dataset": str(ds.root), "starts": [ds.scene().reference_pose.tolist()], "out": "out"}
+
+    missing = run_binary(binary, {**base, "controller": str(tmp_path / "none.onnx")}, tmp_path)
+    assert missing.returncode == 2
+    assert missing.stderr.startswith(f"fusionservo-loop: error: cannot load the policy {tmp_path / 'none.onnx'}")
+    assert not (tmp_path / "out").exists()
+
+    # Outside the environment: an embedded interpreter finds a virtual environment through
+    # VIRTUAL_ENV or through its python3 on PATH.
+    bare = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", "PYTHONPATH")}
+    bare["PATH"] = os.pathsep.join(p for p in bare["PATH"].split(os.pathsep) if not p.startswith(sys.prefix))
+    outside = run_binary(binary, {**base, "controller": str(model)}, tmp_path, env=bare)
+    assert outside.returncode == 2
+    assert "cannot import fusionservo" in outside.stderr and "VIRTUAL_ENV" in outside.stderr
+    assert len(outside.stderr.splitlines()) == 1 and not (tmp_path / "out").exists()
+
+    wrong = run_binary(binary, {**base, "controller": "model.h5"}, tmp_path)
+    assert wrong.returncode == 2 and 'expected "pbvs", "label", "ibvs" or a .onnx / .pt policy file' in wrong.stderr
