@@ -4,12 +4,21 @@ files, and bad input as one line on stderr with exit status 2."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
+import numpy as np
 import pytest
 
-from fusionservo.ablate import ablate
+from fusionservo.ablate import ablate, map_specs, read_grid
 from fusionservo.cli import main
+from fusionservo.dataset import load
+from fusionservo.export import export
+from fusionservo.maps import load_maps
+from fusionservo.policy import load_policy
+from fusionservo.train import DEFAULTS, PRESETS
 from test_learning_fixtures import make_dataset
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -72,3 +81,54 @@ def test_ablation_table_over_seeds(data, tmp_path, capsys):
         ablate([{"name": "a b"}], [0], tmp_path / "x", base)
     with pytest.raises(ValueError, match="'seed' is set by ablate itself"):
         ablate([{"name": "a", "seed": 3}], [0], tmp_path / "x", base)
+
+
+def test_ablation_computes_grid_maps_and_chains_two_stages(data, tmp_path, capsys):
+    base = {"data": str(data), "preset": "cpu", "arch": "ribeiro", "input_size": 32, "batch_size": 8,
+            "train_pairs_per_epoch": 16, "val_pairs": 8, "epochs": 1}
+    maps = {"moments-tahri@tiny": {"kind": "moments-tahri", "params": {"grid": [3, 4], "overlap": True}}}
+    configs = [{"name": "maps-only", "maps": ["moments-tahri@tiny"], "use_images": False},
+               {"name": "two-stage", "maps": ["moments-tahri@tiny"], "stage1_run": "@maps-only"}]
+    grid = tmp_path / "grid.json"
+    grid.write_text(json.dumps({"base": base, "configs": configs, "maps": maps}))
+    out = tmp_path / "abl"
+    assert main(["ablate", "--grid", str(grid), "--seeds", "4", "--out", str(out), "--max-pairs", "6", "--quiet",
+                 "--set", "lr=0.0003"]) == 0
+    assert [r["name"] for r in json.loads(capsys.readouterr().out)["rows"]] == ["maps-only", "two-stage"]
+    stored = load_maps(data, "moments-tahri@tiny")
+    assert stored.meta["params"] == {"grid": [3, 4], "overlap": True}
+    run = json.loads((out / "two-stage" / "seed4" / "config.json").read_text())["config"]
+    assert run["stage1_run"] == str(out / "maps-only" / "seed4") and run["lr"] == 0.0003
+    # The exported policy computes the variant's maps, with its parameters, at inference.
+    policy = load_policy(export(out / "two-stage" / "seed4", "onnx"))
+    assert policy.maps == ["moments-tahri@tiny"]
+    image = np.asarray(load(data).images[2])
+    assert np.abs(policy.maps_of(image)["moments-tahri@tiny"].astype(int) - stored.maps[2]).max() <= 1
+    with pytest.raises(ValueError, match="stage1_run '@later' must name an earlier config"):
+        ablate([{"name": "a", "stage1_run": "@later"}, {"name": "later"}], [0], tmp_path / "x", base)
+    with pytest.raises(ValueError, match="a map name is KIND or KIND@VARIANT of its kind"):
+        ablate([{"name": "a"}], [0], tmp_path / "x", base, maps={"surf@x": {"kind": "seg"}})
+    assert main(["ablate", "--grid", str(grid), "--out", str(out), "--set", "lr"]) == 2
+    assert "--set must be KEY=VALUE" in capsys.readouterr().err
+
+
+def test_seed001_grid_covers_the_paper_ablation():
+    base, configs, maps = read_grid(ROOT / "bench" / "grids" / "seed001_ablation.json")
+    specs = map_specs(maps)
+    assert base["arch"] == "alexnet" and base["preset"] in PRESETS
+    names = [c["name"] for c in configs]
+    for i, c in enumerate(configs):
+        assert set(c) - {"name"} <= set(DEFAULTS), c
+        assert all(m in maps for m in c["maps"]), c
+        if "stage1_run" in c:
+            first = configs[names.index(c["stage1_run"][1:])]
+            assert names.index(first["name"]) < i and first["use_images"] is False and first["maps"] == c["maps"]
+    used = {specs[m][0].kind for c in configs for m in c["maps"]}
+    assert used == {"seg", "seg-binary", "seg-dilate", "seg-erode", "surf", "brisk", "moments-chaumette", "moments-tahri"}
+    moments = {(tuple(s.params["grid"]), s.params["overlap"]) for s, _ in specs.values() if s.kind == "moments-tahri"}
+    assert moments == {((12, 16), True), ((12, 16), False), ((24, 40), True)}  # 192 / 960 cells, with / without overlap
+    assert any(not c["maps"] for c in configs) and any(len(c["maps"]) > 1 for c in configs)  # no fusion, hybrid
+    tahri_192o = [c for c in configs if c["maps"] == ["moments-tahri@192o"] and c.get("use_images", True)]
+    assert {"stage1_run" in c for c in tahri_192o} == {True, False}  # one- and two-stage
+    assert {c.get("arch", base["arch"]) for c in configs} == {"alexnet", "ribeiro"}
+    assert specs["surf@fsd15"][0].params["f_sd"] == pytest.approx(15 * 227 / 720, abs=1e-3)

@@ -97,3 +97,25 @@ def test_cli(ds, capsys):
     assert main(["maps", "--data", str(ds.root), "--kind", "moments-tahri", "--grid", "3by4", "--quiet"]) == 2
     assert "--grid must be ROWSxCOLS" in capsys.readouterr().err
     assert main(["maps", "--data", str(ds.root), "--kind", "nope"]) == 2
+
+
+def test_variants_of_one_kind_live_side_by_side(ds, capsys):
+    coarse = compute_maps(ds, MapSpec("moments-tahri", {"grid": (2, 2)}), progress=False, variant="coarse")
+    fine = compute_maps(ds, MapSpec("moments-tahri", {"grid": (4, 4), "overlap": True}), progress=False, variant="fine")
+    assert coarse.folder.name == "moments-tahri@coarse" and fine.folder.name == "moments-tahri@fine"
+    assert load_maps(ds, "moments-tahri@coarse").meta["params"]["grid"] == [2, 2]
+    assert load_maps(ds, "moments-tahri@fine").spec == MapSpec("moments-tahri", {"grid": [4, 4], "overlap": True})
+    # Each variant keeps its own parameters and normalization: recomputing from them gives its maps.
+    for stored in (coarse, fine):
+        assert np.abs(stored.compute(ds.images[:3]).astype(int) - stored.maps[:3]).max() <= 1
+    assert not np.array_equal(coarse.maps, fine.maps)
+    td = PairDataset(ds, "train", maps=["moments-tahri@coarse", "moments-tahri@fine"])
+    assert td.channels == 6 + 2 * 6
+    with pytest.raises(DatasetError, match="--kind moments-tahri --variant nope"):
+        load_maps(ds, "moments-tahri@nope")
+    with pytest.raises(ValueError, match="map variant must be"):
+        compute_maps(ds, MapSpec("surf"), progress=False, variant="a/b")
+    with pytest.raises(ValueError, match="unknown map kind 'harris'"):
+        load_maps(ds, "harris@x")
+    assert main(["maps", "--data", str(ds.root), "--kind", "seg", "--variant", "v1", "--quiet"]) == 0
+    assert json.loads(capsys.readouterr().out)["name"] == "seg@v1"

@@ -8,7 +8,12 @@ finished is reused (train resumes it, evaluation is redone), so an interrupted a
 where it stopped.
 
 A grid file for the CLI is JSON: ``{"base": {...}, "configs": [{"name": "surf", "maps": ["surf"]}, …]}``;
-the keys are those of :data:`fusionservo.train.DEFAULTS`.
+the keys are those of :data:`fusionservo.train.DEFAULTS`. An optional ``"maps": {NAME: {"kind":
+KIND, "params": {...}}}`` section lists the maps the configs fuse; ablate computes the missing
+ones on every dataset the configs use before training (``NAME`` is ``KIND`` or
+``KIND@VARIANT``, see :mod:`fusionservo.maps.store`). A two-stage config (seed 001 Fig. 5)
+names its first stage as ``"stage1_run": "@NAME"``: the same seed's run of the earlier config
+``NAME`` (a maps-only one).
 """
 
 from __future__ import annotations
@@ -23,6 +28,8 @@ import numpy as np
 
 from ._validate import read_json
 from .evaluate import evaluate, json_safe
+from .maps import MapSpec, compute_maps
+from .maps.store import map_name
 from .train import CHANNELS, train, write_json_atomic, write_text_atomic
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
@@ -36,19 +43,40 @@ def _metric(result: Mapping, key: str) -> list[float]:
     return [np.nan if v is None else float(v) for v in values]
 
 
-def read_grid(path: str | os.PathLike) -> tuple[dict, list[dict]]:
-    """``(base, configs)`` of an ablation grid JSON file."""
+def read_grid(path: str | os.PathLike) -> tuple[dict, list[dict], dict]:
+    """``(base, configs, maps)`` of an ablation grid JSON file."""
     path = Path(path)
     grid = read_json(path, f"ablation grid not found: {path}")
-    if not isinstance(grid, dict) or not isinstance(grid.get("configs"), list):
-        raise ValueError(f"{path} must hold {{\"base\": {{...}}, \"configs\": [{{\"name\": ..., ...}}, ...]}}")
-    return dict(grid.get("base", {})), list(grid["configs"])
+    if not isinstance(grid, dict) or not isinstance(grid.get("configs"), list) or not isinstance(grid.get("maps", {}), dict):
+        raise ValueError(f"{path} must hold {{\"base\": {{...}}, \"configs\": [{{\"name\": ..., ...}}, ...], "
+                         f"\"maps\" (optional): {{NAME: {{\"kind\": ..., \"params\": {{...}}}}}}}}")
+    return dict(grid.get("base", {})), list(grid["configs"]), dict(grid.get("maps", {}))
+
+
+def map_specs(maps: Mapping[str, Mapping]) -> dict[str, tuple[MapSpec, str | None]]:
+    """``{name: (spec, variant)}`` of a grid's ``maps`` section, checked: each name is its kind
+    or ``kind@variant``."""
+    out = {}
+    for name, entry in maps.items():
+        if not isinstance(entry, Mapping) or set(entry) - {"kind", "params"} or "kind" not in entry:
+            raise ValueError(f"maps[{name!r}] must be {{\"kind\": KIND, \"params\": {{...}}}}, got {entry!r}")
+        kind, variant = name.partition("@")[0], (name.partition("@")[2] if "@" in name else None)
+        if kind != entry["kind"]:
+            raise ValueError(f"maps[{name!r}] has kind {entry['kind']!r}; a map name is KIND or KIND@VARIANT of its kind")
+        map_name(kind, variant)
+        params = {k: tuple(v) if isinstance(v, list) else v for k, v in dict(entry.get("params", {})).items()}
+        out[name] = (MapSpec(kind, params), variant)
+    return out
 
 
 def ablate(configs: Sequence[Mapping], seeds: Sequence[int], out: str | os.PathLike, base: Mapping | None = None,
-           split: str = "test", max_pairs: int | None = None, progress: bool = True) -> dict:
-    """Trains and evaluates each config for each seed; returns (and writes) the mean ± std table."""
+           split: str = "test", max_pairs: int | None = None, progress: bool = True,
+           maps: Mapping[str, Mapping] | None = None) -> dict:
+    """Trains and evaluates each config for each seed; returns (and writes) the mean ± std table.
+
+    ``maps`` (a grid's ``maps`` section) are computed first where missing."""
     base = dict(base or {})
+    specs = map_specs(maps or {})
     names = [c.get("name") for c in configs]
     if not configs or any(not isinstance(n, str) or not _NAME.match(n) for n in names) or len(set(names)) != len(names):
         raise ValueError(f"configs must be a non-empty list of dicts with distinct file-safe 'name's, got names {names}")
@@ -58,6 +86,13 @@ def ablate(configs: Sequence[Mapping], seeds: Sequence[int], out: str | os.PathL
     for key in ("seed", "out"):
         if key in base or any(key in c for c in configs):
             raise ValueError(f"{key!r} is set by ablate itself; remove it from the base and the configs")
+    for i, cfg in enumerate(configs):
+        ref = cfg.get("stage1_run")
+        if isinstance(ref, str) and ref.startswith("@") and ref[1:] not in names[:i]:
+            raise ValueError(f"config {cfg['name']!r}: stage1_run {ref!r} must name an earlier config, one of {names[:i]}")
+    for data in dict.fromkeys(str(c.get("data", base.get("data"))) for c in configs) if specs else ():
+        for spec, variant in specs.values():
+            compute_maps(data, spec, progress=progress, variant=variant)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -65,7 +100,9 @@ def ablate(configs: Sequence[Mapping], seeds: Sequence[int], out: str | os.PathL
         settings = {k: v for k, v in cfg.items() if k != "name"}
         per_seed = []
         for seed in seeds:
-            run = train({**base, **settings, "seed": seed, "out": out / cfg["name"] / f"seed{seed}",
+            ref = settings.get("stage1_run")
+            stage1 = {"stage1_run": out / ref[1:] / f"seed{seed}"} if isinstance(ref, str) and ref.startswith("@") else {}
+            run = train({**base, **settings, **stage1, "seed": seed, "out": out / cfg["name"] / f"seed{seed}",
                          "resume": True, "progress": progress})
             result = evaluate(run, split, max_pairs, progress=progress)
             per_seed.append({"seed": seed, "run": str(run), "n_samples": result["n_samples"],

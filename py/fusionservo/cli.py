@@ -65,8 +65,9 @@ def _maps(args: argparse.Namespace) -> int:
             params.update(hessian_threshold=args.hessian_threshold, n_octaves=args.n_octaves, n_octave_layers=args.n_octave_layers)
     params = {k: v for k, v in params.items() if v is not None}
     t0 = time.perf_counter()
-    stored = compute_maps(args.data, MapSpec(args.kind, params), overwrite=args.overwrite, progress=not args.quiet)
-    summary = {"data": args.data, "kind": args.kind, "params": stored.meta["params"], "channels": stored.meta["channels"],
+    stored = compute_maps(args.data, MapSpec(args.kind, params), overwrite=args.overwrite, progress=not args.quiet,
+                          variant=args.variant)
+    summary = {"data": args.data, "name": stored.meta["name"], "kind": args.kind, "params": stored.meta["params"], "channels": stored.meta["channels"],
                "shape": list(stored.maps.shape), "folder": str(stored.folder), "seconds": round(time.perf_counter() - t0, 3)}
     print(json.dumps(summary, indent=2))
     return 0
@@ -142,6 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
     mp = sub.add_parser("maps", help="compute and cache the early-fusion maps of every image of a dataset")
     mp.add_argument("--data", required=True, help="dataset folder (from `fusionservo generate`)")
     mp.add_argument("--kind", required=True, choices=KINDS, help="map kind")
+    mp.add_argument("--variant", help="store as KIND@VARIANT, beside other parameter sets of the kind (train with --maps KIND@VARIANT)")
     mp.add_argument("--f-s", type=int, help="point kernel side, odd (default: odd nearest to 10%% of the short side)")
     mp.add_argument("--f-sd", type=float, help="point kernel std in px (default 5·short side/720)")
     mp.add_argument("--hessian-threshold", type=float, help="SURF hessianThreshold (default 100, OpenCV's)")

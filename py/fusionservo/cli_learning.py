@@ -57,10 +57,19 @@ def _export(args: argparse.Namespace) -> int:
 def _ablate(args: argparse.Namespace) -> int:
     from .ablate import ablate, read_grid
 
-    base, configs = read_grid(args.grid)
+    base, configs, maps = read_grid(args.grid)
     if args.data:
         base["data"] = args.data
-    table = ablate(configs, _seeds(args.seeds), args.out, base, args.split, args.max_pairs, progress=not args.quiet)
+    for item in args.set:
+        key, eq, value = item.partition("=")
+        if not eq or not key:
+            raise ValueError(f"--set must be KEY=VALUE, got {item!r}")
+        try:
+            base[key] = json.loads(value)
+        except json.JSONDecodeError:
+            base[key] = value
+    table = ablate(configs, _seeds(args.seeds), args.out, base, args.split, args.max_pairs, progress=not args.quiet,
+                   maps=maps)
     print(json.dumps({"out": args.out, "rows": [{"name": r["name"], "rel_rmse_mean": r["rel_rmse"]["mean"]}
                                                 for r in table["rows"]]}, indent=2))
     return 0
@@ -80,7 +89,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     tr = subparsers.add_parser("train", help="train an early-fusion CNN (seed 000 Table 1 / seed 001 §4.1)")
     tr.add_argument("--data", required=True, help="dataset folder (from `fusionservo generate`)")
-    tr.add_argument("--maps", default="none", help="map kinds to fuse: none, surf, seg, surf,seg, … (default none)")
+    tr.add_argument("--maps", default="none", help="maps to fuse, by stored name: none, surf, seg, surf,seg, moments-chaumette@VARIANT, … (default none)")
     tr.add_argument("--arch", choices=ARCHS, help="network (default: the preset's; paper: resnet18, paper-alexnet: alexnet)")
     tr.add_argument("--preset", choices=tuple(PRESETS), default="cpu",
                     help="paper: seed 000 Table 1; paper-alexnet: seed 001; cpu: ≤ 15 min on 2 cores (default)")
@@ -120,6 +129,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ab.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (default 0,1,2)")
     ab.add_argument("--out", required=True, help="ablation folder")
     ab.add_argument("--data", help="dataset folder (overrides the grid's base)")
+    ab.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a key of the grid's base (VALUE read as JSON, else as a string), e.g. --set arch=resnet18")
     ab.add_argument("--split", choices=["val", "test"], default="test", help="evaluation split (default test)")
     ab.add_argument("--max-pairs", type=int, help="evaluate the first N pairs of the split")
     ab.add_argument("--quiet", action="store_true", help="no progress bars")

@@ -8,8 +8,8 @@ and returns a :class:`Policy`: ``policy(current_rgb, desired_rgb, maps) → (6,)
 Inputs, checked against the sidecar with a ``ValueError`` that says what was expected:
 
 - ``current_rgb``, ``desired_rgb``: ``H×W×3`` uint8 at the training dataset's image size;
-- ``maps``: for a policy trained with maps, ``{kind: (current_map, desired_map)}`` with exactly
-  the trained kinds, each map uint8 ``C×H×W`` (or ``H×W`` for one-channel kinds) as
+- ``maps``: for a policy trained with maps, ``{name: (current_map, desired_map)}`` with exactly
+  the trained map names (a kind, or ``KIND@VARIANT``), each map uint8 ``C×H×W`` (or ``H×W`` for one-channel kinds) as
   :mod:`fusionservo.maps` stores them; ``None`` or ``{}`` for a policy without maps.
   :meth:`Policy.maps_of` computes them for one image with the trained parameters.
 
@@ -48,7 +48,7 @@ class Policy:
         self.path, self.spec = path, spec
         self.image_size = tuple(spec["image_size"])
         self.map_specs = list(spec["map_specs"])
-        self.maps = [m["kind"] for m in self.map_specs]
+        self.maps = [m.get("name", m["kind"]) for m in self.map_specs]
         self._run = self._onnx() if path.suffix == ".onnx" else self._torchscript()
 
     def _onnx(self):
@@ -110,7 +110,8 @@ class Policy:
         parts = [self._image(desired_rgb, "desired_rgb"), self._image(current_rgb, "current_rgb")]
         pairs = {}
         for spec in self.map_specs:
-            kind, value = spec["kind"], maps[spec["kind"]]
+            kind = spec.get("name", spec["kind"])
+            value = maps[kind]
             if not (isinstance(value, (tuple, list)) and len(value) == 2):
                 raise ValueError(f"maps[{kind!r}] must be a pair (current_map, desired_map)")
             pairs[kind] = (self._map(value[0], kind, int(spec["channels"]), "current"),
@@ -120,7 +121,7 @@ class Policy:
         return x[None]
 
     def maps_of(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
-        """The trained kinds' maps ``{kind: C×H×W uint8}`` of one RGB image, with the trained parameters."""
+        """The trained maps ``{name: C×H×W uint8}`` of one RGB image, with the trained parameters."""
         from .maps import MapSpec
         from .maps.moments import MomentNormalization
         from .maps.store import finish
@@ -129,7 +130,7 @@ class Policy:
         out = {}
         for spec in self.map_specs:
             norm = MomentNormalization.from_dict(spec["normalization"]) if spec.get("normalization") else None
-            out[spec["kind"]] = finish(MapSpec(spec["kind"], spec["params"]).compute(image[None]), norm)[0]
+            out[spec.get("name", spec["kind"])] = finish(MapSpec(spec["kind"], spec["params"]).compute(image[None]), norm)[0]
         return out
 
     def __call__(self, current_rgb: np.ndarray, desired_rgb: np.ndarray,

@@ -85,7 +85,7 @@ DEFAULTS: dict = {
     "data": None,  # dataset folder (required)
     "out": None,  # run folder (required)
     "preset": "paper",
-    "maps": [],  # map kinds fused after the images, e.g. ["surf"]; [] = no fusion
+    "maps": [],  # stored map names fused after the images, e.g. ["surf"], ["moments-tahri@960o"]; [] = no fusion
     "use_images": True,  # False: the maps alone (seed 001 Fig. 5, top)
     "stage1_run": None,  # run of a maps-only network whose first layer initializes the map channels (Fig. 5)
     "arch": "resnet18",
@@ -248,7 +248,7 @@ def _check_int(cfg: dict, key: str, low: int) -> None:
 
 
 def parse_maps(maps: str | Sequence[str] | None) -> list[str]:
-    """Map kinds from ``"none"``, ``"surf"``, ``"surf,seg"`` or a list; ``[]`` means no fusion."""
+    """Map names (``KIND`` or ``KIND@VARIANT``) from ``"none"``, ``"surf"``, ``"surf,seg"`` or a list; ``[]`` means no fusion."""
     if maps is None:
         return []
     if isinstance(maps, str):
@@ -295,7 +295,7 @@ def _map_specs(ds, kinds: Sequence[str]) -> list[dict]:
     specs = []
     for kind in kinds:
         meta = load_maps(ds, kind).meta
-        specs.append({k: meta[k] for k in ("kind", "params", "channels") if k in meta}
+        specs.append({k: meta[k] for k in ("name", "kind", "params", "channels") if k in meta}
                      | ({"normalization": meta["normalization"]} if meta.get("normalization") else {}))
     return specs
 
@@ -310,7 +310,7 @@ def channel_order(map_specs: Sequence[Mapping], use_images: bool = True) -> list
     for a in (1, 2):
         for spec in map_specs:
             n = int(spec["channels"])
-            names += [f"A{a}.{spec['kind']}" + (f"[{i}]" if n > 1 else "") for i in range(n)]
+            names += [f"A{a}.{spec.get('name', spec['kind'])}" + (f"[{i}]" if n > 1 else "") for i in range(n)]
     return names
 
 

@@ -1,16 +1,19 @@
 """Maps cached beside a dataset: computed once per image (600 images, not 359,400 pairs).
 
-Layout: ``DATASET/maps/KIND/maps.npy`` (uint8 ``N×C×H×W``, memory-mappable) and
-``DATASET/maps/KIND/maps.json`` (``format_version``, ``kind``, ``params``, ``channels``,
-``n_images``, ``image_size``, and for moment kinds the ``normalization`` min/max fitted on the
-training images). Written atomically like the dataset itself; recomputing with the same
-parameters is a no-op, with other parameters an error unless ``overwrite``.
+Layout: ``DATASET/maps/NAME/maps.npy`` (uint8 ``N×C×H×W``, memory-mappable) and
+``DATASET/maps/NAME/maps.json`` (``format_version``, ``name``, ``kind``, ``params``,
+``channels``, ``n_images``, ``image_size``, and for moment kinds the ``normalization`` min/max
+fitted on the training images). ``NAME`` is the kind (``surf``) or, to keep several parameter
+sets of one kind side by side, ``KIND@VARIANT`` (``moments-chaumette@960-overlap``); training
+configs name maps the same way. Written atomically like the dataset itself; recomputing with
+the same parameters is a no-op, with other parameters an error unless ``overwrite``.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +27,26 @@ from .moments import MomentNormalization
 
 FORMAT_VERSION = 1
 CHUNK = 16
+_VARIANT = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
+
+
+def map_name(kind: str, variant: str | None = None) -> str:
+    """The stored name of ``kind``'s maps: ``kind``, or ``kind@variant``."""
+    MapSpec(kind)
+    if variant is None:
+        return kind
+    if not isinstance(variant, str) or not _VARIANT.match(variant):
+        raise ValueError(f"map variant must be letters, digits and - _ . + (not first), got {variant!r}")
+    return f"{kind}@{variant}"
+
+
+def kind_of(name: str) -> str:
+    """The map kind of a stored name ``KIND`` or ``KIND@VARIANT``, checked."""
+    if not isinstance(name, str):
+        raise ValueError(f"a map name must be a string KIND or KIND@VARIANT, got {name!r}")
+    kind, _, variant = name.partition("@")
+    map_name(kind, variant if "@" in name else None)
+    return kind
 
 
 @dataclass
@@ -56,19 +79,21 @@ def finish(raw: np.ndarray, normalization: MomentNormalization | None) -> np.nda
     return np.stack([normalization.apply(m) for m in raw]) if len(raw) else raw.astype(np.uint8)
 
 
-def folder(root: str | os.PathLike, kind: str) -> Path:
-    """Where the maps of ``kind`` of the dataset at ``root`` live."""
-    return Path(root) / "maps" / kind
+def folder(root: str | os.PathLike, name: str) -> Path:
+    """Where the maps named ``name`` (``KIND`` or ``KIND@VARIANT``) of the dataset at ``root`` live."""
+    return Path(root) / "maps" / name
 
 
-def load_maps(dataset: Dataset | str | os.PathLike, kind: str) -> StoredMaps:
-    """Opens the stored maps of ``kind``, checking them against the dataset."""
+def load_maps(dataset: Dataset | str | os.PathLike, name: str) -> StoredMaps:
+    """Opens the stored maps named ``name`` (``KIND`` or ``KIND@VARIANT``), checking them against the dataset."""
     ds = dataset if isinstance(dataset, Dataset) else load(dataset)
-    MapSpec(kind)
-    f = folder(ds.root, kind)
+    kind = kind_of(name)
+    f = folder(ds.root, name)
     if not (f / "maps.json").is_file():
-        raise DatasetError(f"maps {kind!r} are not computed for {ds.root}: run `fusionservo maps --data {ds.root} --kind {kind}`")
+        how = f"--kind {kind}" + (f" --variant {name.partition('@')[2]} (with that variant's parameters)" if "@" in name else "")
+        raise DatasetError(f"maps {name!r} are not computed for {ds.root}: run `fusionservo maps --data {ds.root} {how}`")
     meta = json.loads((f / "maps.json").read_text())
+    meta.setdefault("name", kind)
     if meta.get("format_version") != FORMAT_VERSION:
         raise DatasetError(f"{f}/maps.json: format_version {meta.get('format_version')!r} is not supported (expected {FORMAT_VERSION})")
     maps = np.load(f / "maps.npy", mmap_mode="r")
@@ -89,20 +114,25 @@ def compute_maps(
     overwrite: bool = False,
     progress: bool = True,
     workers: int | None = None,
+    variant: str | None = None,
 ) -> StoredMaps:
-    """Computes and stores the maps of every image of ``dataset`` (both cores, progress bar)."""
+    """Computes and stores the maps of every image of ``dataset`` (both cores, progress bar),
+    under the name ``spec.kind``, or ``spec.kind@variant`` when ``variant`` is given."""
     from tqdm import tqdm
 
     ds = dataset if isinstance(dataset, Dataset) else load(dataset)
-    out = folder(ds.root, spec.kind)
-    record = {"format_version": FORMAT_VERSION, **spec.to_dict(), "channels": spec.channels,
+    name = map_name(spec.kind, variant)
+    out = folder(ds.root, name)
+    record = {"format_version": FORMAT_VERSION, "name": name, **spec.to_dict(), "channels": spec.channels,
               "n_images": ds.n_images, "image_size": list(ds.image_size)}
     if (out / "maps.json").is_file():
         existing = json.loads((out / "maps.json").read_text())
+        existing.setdefault("name", spec.kind)
         if {k: existing.get(k) for k in record} == record and not overwrite:
-            return load_maps(ds, spec.kind)
+            return load_maps(ds, name)
         if not overwrite:
-            raise ValueError(f"{out} holds {spec.kind!r} maps with other parameters ({existing.get('params')}); pass overwrite=True (--overwrite)")
+            raise ValueError(f"{out} holds {name!r} maps with other parameters ({existing.get('params')}); "
+                             "pass overwrite=True (--overwrite), or keep both under another variant name")
     n, (h, w) = ds.n_images, ds.image_size
     with staged_folder(out) as tmp:
         dtype = np.float32 if spec.is_real_valued else np.uint8
@@ -114,7 +144,7 @@ def compute_maps(
         def work(s: slice) -> tuple[slice, np.ndarray]:
             return s, spec.compute(np.asarray(ds.images[s]))
 
-        with ThreadPoolExecutor(pool_size) as pool, tqdm(total=n, desc=f"maps {spec.kind}", unit="img", disable=not progress) as bar:
+        with ThreadPoolExecutor(pool_size) as pool, tqdm(total=n, desc=f"maps {name}", unit="img", disable=not progress) as bar:
             for s, m in pool.map(work, _chunks(n)):
                 raw[s] = m
                 bar.update(s.stop - s.start)
@@ -133,4 +163,4 @@ def compute_maps(
         else:
             del raw
         (tmp / "maps.json").write_text(json.dumps(record, indent=2))
-    return load_maps(ds, spec.kind)
+    return load_maps(ds, name)
