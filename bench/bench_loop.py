@@ -10,12 +10,17 @@ logging off, on with every image, and on with every 10th image. Target ≥ 1000 
 (3) The full loop with the ONNX SURF policy (render, SURF maps of the current image, network,
 kinematics). Target ≥ 60 Hz. Stage times are measured separately in the same run. Both also for
 the ``cpu`` preset's network, which resizes its input to 112×112 inside the model.
+(4) The same cpu-preset policy in the headless binary ``fusionservo-loop`` (release build, embedded
+Python): steps/s from two runs of N and 1 steps, so interpreter start and model load cancel.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import shutil
+import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -41,6 +46,29 @@ def steps_per_s(scene, controller, steps: int, **kw) -> float:
     t0 = time.perf_counter()
     (r,) = run_episodes(scene, controller, starts, lam=0.25, settings=settings, **kw)
     return (len(r.time) - 1) / (time.perf_counter() - t0)
+
+
+def binary_steps_per_s(ds_root: Path, policy_path: Path, steps: int, tmp: Path) -> float | None:
+    """Steps/s of ``fusionservo-loop`` (release) running the policy, or None without cargo."""
+    if shutil.which("cargo") is None:
+        return None
+    root = Path(__file__).resolve().parents[1]
+    subprocess.run(["cargo", "build", "--release", "-q", "-p", "fusionservo-cli"], cwd=root, check=True)
+    meta = json.loads(subprocess.run(["cargo", "metadata", "--format-version", "1", "--no-deps"], cwd=root,
+                                     check=True, capture_output=True, text=True).stdout)
+    binary = Path(meta["target_directory"]) / "release" / "fusionservo-loop"
+    timed = []
+    for n in (1, steps):
+        cfg = tmp / f"loop{n}.json"
+        cfg.write_text(json.dumps({"dataset": str(ds_root), "controller": str(policy_path), "max_steps": n,
+                                   "starts": start_poses(Scene.load("builtin:coffee", 227), 1, 1000).tolist(),
+                                   "out": str(tmp / f"loop{n}"), "mcap": False}))
+        t0 = time.perf_counter()
+        subprocess.run([str(binary), str(cfg)], check=True, capture_output=True, env=os.environ.copy())
+        timed.append((json.loads((tmp / f"loop{n}" / "summary.json").read_text())["episodes"][0]["metrics"]["steps"],
+                      time.perf_counter() - t0))
+    (n1, t1), (n2, t2) = timed
+    return (n2 - n1) / (t2 - t1)
 
 
 def main() -> None:
@@ -84,6 +112,9 @@ def main() -> None:
         # The cpu preset's networks resize their input to 112×112 inside the model.
         latency["onnxruntime, cpu preset (112 inside)"] = median_ms(lambda: cpu_policy._run(x.numpy()), args.repeat)
         loop["ONNX SURF policy, cpu preset"] = steps_per_s(scene, PolicyController(cpu_policy, "surf-onnx-112"), max(20, args.steps // 4))
+        headless = binary_steps_per_s(ds.root, Path(cpu_policy.path), max(20, args.steps // 4), tmp)
+        if headless is not None:
+            loop["fusionservo-loop, cpu preset policy"] = headless
     print("batch-1 latency, SURF ResNet-18 (8×227×227), median:")
     for k, v in latency.items():
         print(f"  {k:<38}{v:8.2f} ms")
@@ -92,7 +123,7 @@ def main() -> None:
         print(f"  {k:<44}{v:8.3f} ms")
     print("closed loop on the UR5 at 227×227:")
     for k, v in loop.items():
-        print(f"  {k:<32}{v:9.1f} steps/s")
+        print(f"  {k:<36}{v:9.1f} steps/s")
     print(json.dumps({"latency_ms": latency, "stages_ms": stages, "loop_steps_per_s": loop, "torch_threads": torch.get_num_threads()}))
 
 

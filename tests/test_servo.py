@@ -175,3 +175,13 @@ class TestOutputs:
         with pytest.raises(ValueError, match="controller must be one of"):
             servo.load_controller("nope")
         assert main(["servo", "--controller", "missing.onnx", "--out", "/tmp/x"]) == 2
+
+
+def test_legend_labels_drop_shared_folders():
+    from fusionservo.report import legend_labels
+
+    names = ["pbvs", "/r/abl/no-fusion/seed0/export/model.onnx", "/r/abl/surf/seed0/export/model.onnx"]
+    assert legend_labels(names) == {"pbvs": "pbvs", names[1]: "no-fusion/seed0/export/model.onnx",
+                                    names[2]: "surf/seed0/export/model.onnx"}
+    assert legend_labels(["/a/b/c/d/e/model.pt"]) == {"/a/b/c/d/e/model.pt": "c/d/e/model.pt"}
+    assert legend_labels(["/x/same.onnx", "/x/same.onnx"]) == {"/x/same.onnx": "/x/same.onnx"}

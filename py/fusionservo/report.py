@@ -23,20 +23,36 @@ def _plt():
     return plt
 
 
+def legend_labels(names: Sequence[str]) -> dict[str, str]:
+    """Short legend labels: policy paths lose the folders they all share (a lone path keeps its
+    last four parts), so ``…/ablation/surf/seed0/export/model.onnx`` reads ``surf/seed0/export/model.onnx``."""
+    paths = [Path(n).parts for n in dict.fromkeys(names) if "/" in n]
+    common = 0
+    if len(paths) > 1:
+        while all(len(p) > common + 1 and p[common] == paths[0][common] for p in paths):
+            common += 1
+    out = {}
+    for n in names:
+        parts = Path(n).parts
+        out[n] = n if "/" not in n else str(Path(*parts[common:])) if len(paths) > 1 else str(Path(*parts[-4:]))
+    return out
+
+
 def plot_twists(results: Sequence[EpisodeResult], path: str | Path, title: str = "") -> Path:
     """Six panels, one per twist channel, one line per episode (seed 000 Figs. 8–9)."""
     plt = _plt()
     fig, axes = plt.subplots(2, 3, figsize=(13, 6.5), sharex=True, constrained_layout=True)
+    label = legend_labels([r.controller for r in results])
     for r in results:
         for k, ax in enumerate(axes.ravel()):
-            ax.plot(r.time[1:], r.applied_twist[1:, k], label=r.controller, lw=1.2)
+            ax.plot(r.time[1:], r.applied_twist[1:, k], label=label[r.controller], lw=1.2)
     for k, ax in enumerate(axes.ravel()):
         ax.set(title=CHANNELS[k], xlabel="time (s)" if k >= 3 else None)
         ax.axhline(0, color="k", lw=0.5)
         ax.grid(alpha=0.3)
     handles, labels = axes[0, 0].get_legend_handles_labels()
     uniq = dict(zip(labels, handles))
-    fig.legend(uniq.values(), uniq.keys(), loc="upper right", fontsize=8)
+    fig.legend(uniq.values(), uniq.keys(), loc="outside lower center", ncol=min(len(uniq), 4), fontsize=8)
     fig.suptitle(title or "camera twist commanded by each controller")
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -47,8 +63,9 @@ def plot_pixel_mse(results: Sequence[EpisodeResult], path: str | Path, title: st
     """Pixel MSE between desired and current images over time (seed 000 Fig. 10, eq. 7), log scale."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    label = legend_labels([r.controller for r in results])
     for r in results:
-        ax.semilogy(r.time, np.maximum(r.pixel_mse, 1e-3), label=f"{r.controller} ({r.stop_reason})")
+        ax.semilogy(r.time, np.maximum(r.pixel_mse, 1e-3), label=f"{label[r.controller]} ({r.stop_reason})")
     ax.set(xlabel="time (s)", ylabel="pixel MSE (0–255²)", title=title or "pixel MSE to the desired image")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
@@ -61,9 +78,10 @@ def plot_errors(results: Sequence[EpisodeResult], path: str | Path) -> Path:
     """Translation and rotation error to the desired pose over time, log scale."""
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+    label = legend_labels([r.controller for r in results])
     for r in results:
-        axes[0].semilogy(r.time, np.maximum(r.translation_error, 1e-9), label=r.controller)
-        axes[1].semilogy(r.time, np.maximum(r.rotation_error, 1e-9) * 180 / np.pi, label=r.controller)
+        axes[0].semilogy(r.time, np.maximum(r.translation_error, 1e-9), label=label[r.controller])
+        axes[1].semilogy(r.time, np.maximum(r.rotation_error, 1e-9) * 180 / np.pi, label=label[r.controller])
     axes[0].set(xlabel="time (s)", ylabel="translation error (m)")
     axes[1].set(xlabel="time (s)", ylabel="rotation error (°)")
     for ax in axes:
@@ -79,6 +97,7 @@ def montage(results: Sequence[EpisodeResult], path: str | Path) -> Path:
     plt = _plt()
     n = len(results)
     fig, axes = plt.subplots(n, 5, figsize=(13, 2.8 * n), squeeze=False, constrained_layout=True)
+    label = legend_labels([r.controller for r in results])
     for row, r in zip(axes, results):
         d, i, f = (x.astype(np.int16) for x in (r.desired_image, r.initial_image, r.final_image))
         panels = [(r.desired_image, "desired"), (r.initial_image, "initial"), (r.final_image, f"final ({r.stop_reason})"),
@@ -86,7 +105,7 @@ def montage(results: Sequence[EpisodeResult], path: str | Path) -> Path:
                   (np.abs(d - f).astype(np.uint8), f"|desired − final|, MSE {r.pixel_mse[-1]:.1f}")]
         for ax, (im, t) in zip(row, panels):
             ax.imshow(im)
-            ax.set_title(f"{r.controller}: {t}" if t == "desired" else t, fontsize=8)
+            ax.set_title(f"{label[r.controller]}: {t}" if t == "desired" else t, fontsize=8)
             ax.axis("off")
     fig.savefig(path, dpi=90)
     plt.close(fig)
