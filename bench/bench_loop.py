@@ -48,7 +48,7 @@ def steps_per_s(scene, controller, steps: int, **kw) -> float:
     return (len(r.time) - 1) / (time.perf_counter() - t0)
 
 
-def binary_steps_per_s(ds_root: Path, policy_path: Path, steps: int, tmp: Path) -> float | None:
+def binary_steps_per_s(scene, ds_root: Path, policy_path: Path, steps: int, tmp: Path) -> float | None:
     """Steps/s of ``fusionservo-loop`` (release) running the policy, or None without cargo."""
     if shutil.which("cargo") is None:
         return None
@@ -61,12 +61,16 @@ def binary_steps_per_s(ds_root: Path, policy_path: Path, steps: int, tmp: Path) 
     for n in (1, steps):
         cfg = tmp / f"loop{n}.json"
         cfg.write_text(json.dumps({"dataset": str(ds_root), "controller": str(policy_path), "max_steps": n,
-                                   "starts": start_poses(Scene.load("builtin:coffee", 227), 1, 1000).tolist(),
-                                   "out": str(tmp / f"loop{n}"), "mcap": False}))
+                                   "starts": start_poses(scene, 1, 1000).tolist(), "out": str(tmp / f"loop{n}"), "mcap": False}))
         t0 = time.perf_counter()
-        subprocess.run([str(binary), str(cfg)], check=True, capture_output=True, env=os.environ.copy())
-        timed.append((json.loads((tmp / f"loop{n}" / "summary.json").read_text())["episodes"][0]["metrics"]["steps"],
-                      time.perf_counter() - t0))
+        done = subprocess.run([str(binary), str(cfg)], capture_output=True, text=True, env=os.environ.copy())
+        elapsed = time.perf_counter() - t0
+        if done.returncode != 0:
+            raise RuntimeError(f"fusionservo-loop failed: {done.stderr.strip()}")
+        episode = json.loads((tmp / f"loop{n}" / "summary.json").read_text())["episodes"][0]
+        if episode["stop_reason"] != "max_steps":
+            raise RuntimeError(f"the timed episode stopped early ({episode['stop_reason']}); steps/s would not compare")
+        timed.append((episode["metrics"]["steps"], elapsed))
     (n1, t1), (n2, t2) = timed
     return (n2 - n1) / (t2 - t1)
 
@@ -112,7 +116,7 @@ def main() -> None:
         # The cpu preset's networks resize their input to 112×112 inside the model.
         latency["onnxruntime, cpu preset (112 inside)"] = median_ms(lambda: cpu_policy._run(x.numpy()), args.repeat)
         loop["ONNX SURF policy, cpu preset"] = steps_per_s(scene, PolicyController(cpu_policy, "surf-onnx-112"), max(20, args.steps // 4))
-        headless = binary_steps_per_s(ds.root, Path(cpu_policy.path), max(20, args.steps // 4), tmp)
+        headless = binary_steps_per_s(scene, ds.root, Path(cpu_policy.path), max(20, args.steps // 4), tmp)
         if headless is not None:
             loop["fusionservo-loop, cpu preset policy"] = headless
     print("batch-1 latency, SURF ResNet-18 (8×227×227), median:")

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fusionservo.ablate import ablate, map_specs, read_grid
+from fusionservo.ablate import ablate, grid_map_specs, read_grid
 from fusionservo.cli import main
 from fusionservo.dataset import load
 from fusionservo.export import export
@@ -96,7 +96,7 @@ def test_ablation_computes_grid_maps_and_chains_two_stages(data, tmp_path, capsy
                  "--set", "lr=0.0003"]) == 0
     assert [r["name"] for r in json.loads(capsys.readouterr().out)["rows"]] == ["maps-only", "two-stage"]
     stored = load_maps(data, "moments-tahri@tiny")
-    assert stored.meta["params"] == {"grid": [3, 4], "overlap": True}
+    assert stored.meta["params"] == {"grid": [3, 4], "overlap": True, "foreground": "dark"}
     run = json.loads((out / "two-stage" / "seed4" / "config.json").read_text())["config"]
     assert run["stage1_run"] == str(out / "maps-only" / "seed4") and run["lr"] == 0.0003
     # The exported policy computes the variant's maps, with its parameters, at inference.
@@ -108,13 +108,19 @@ def test_ablation_computes_grid_maps_and_chains_two_stages(data, tmp_path, capsy
         ablate([{"name": "a", "stage1_run": "@later"}, {"name": "later"}], [0], tmp_path / "x", base)
     with pytest.raises(ValueError, match="a map name is KIND or KIND@VARIANT of its kind"):
         ablate([{"name": "a"}], [0], tmp_path / "x", base, maps={"surf@x": {"kind": "seg"}})
+    with pytest.raises(ValueError, match=r"maps\['surf'\] must be"):
+        ablate([{"name": "a"}], [0], tmp_path / "x", base, maps={"surf": {"kind": "surf", "params": None}})
+    with pytest.raises(ValueError, match="config 'a' has no 'data'"):
+        ablate([{"name": "a"}], [0], tmp_path / "x", {k: v for k, v in base.items() if k != "data"})
+    with pytest.raises(ValueError, match=r"unknown training keys \['gain'\]"):
+        ablate([{"name": "a", "gain": 2}], [0], tmp_path / "x", base)
     assert main(["ablate", "--grid", str(grid), "--out", str(out), "--set", "lr"]) == 2
     assert "--set must be KEY=VALUE" in capsys.readouterr().err
 
 
 def test_seed001_grid_covers_the_paper_ablation():
     base, configs, maps = read_grid(ROOT / "bench" / "grids" / "seed001_ablation.json")
-    specs = map_specs(maps)
+    specs = grid_map_specs(maps)
     assert base["arch"] == "alexnet" and base["preset"] in PRESETS
     names = [c["name"] for c in configs]
     for i, c in enumerate(configs):

@@ -101,5 +101,10 @@ def test_policy_errors_exit_2_and_write_nothing(binary, policy, tmp_path):
     assert "cannot import fusionservo" in outside.stderr and "VIRTUAL_ENV" in outside.stderr
     assert len(outside.stderr.splitlines()) == 1 and not (tmp_path / "out").exists()
 
+    other = make_dataset(tmp_path / "other", n=4, size=32)
+    small = run_binary(binary, {**base, "dataset": str(other.root), "controller": str(model)}, tmp_path)
+    assert small.returncode == 2 and "cannot run on this dataset's images" in small.stderr
+    assert not (tmp_path / "out").exists()
+
     wrong = run_binary(binary, {**base, "controller": "model.h5"}, tmp_path)
     assert wrong.returncode == 2 and 'expected "pbvs", "label", "ibvs" or a .onnx / .pt policy file' in wrong.stderr

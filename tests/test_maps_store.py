@@ -104,7 +104,13 @@ def test_variants_of_one_kind_live_side_by_side(ds, capsys):
     fine = compute_maps(ds, MapSpec("moments-tahri", {"grid": (4, 4), "overlap": True}), progress=False, variant="fine")
     assert coarse.folder.name == "moments-tahri@coarse" and fine.folder.name == "moments-tahri@fine"
     assert load_maps(ds, "moments-tahri@coarse").meta["params"]["grid"] == [2, 2]
-    assert load_maps(ds, "moments-tahri@fine").spec == MapSpec("moments-tahri", {"grid": [4, 4], "overlap": True})
+    assert load_maps(ds, "moments-tahri@fine").spec == MapSpec("moments-tahri", {"grid": [4, 4], "overlap": True}).canonical()
+    # Defaults spelled out or left implicit name the same maps: no conflict, no recomputation.
+    stamp = (coarse.folder / "maps.npy").stat().st_mtime_ns
+    same = compute_maps(ds, MapSpec("moments-tahri", {"grid": (2, 2), "overlap": False, "foreground": "dark"}),
+                        progress=False, variant="coarse")
+    assert same.meta["params"] == {"grid": [2, 2], "overlap": False, "foreground": "dark"}
+    assert (same.folder / "maps.npy").stat().st_mtime_ns == stamp
     # Each variant keeps its own parameters and normalization: recomputing from them gives its maps.
     for stored in (coarse, fine):
         assert np.abs(stored.compute(ds.images[:3]).astype(int) - stored.maps[:3]).max() <= 1

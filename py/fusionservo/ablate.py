@@ -29,8 +29,8 @@ import numpy as np
 from ._validate import read_json
 from .evaluate import evaluate, json_safe
 from .maps import MapSpec, compute_maps
-from .maps.store import map_name
-from .train import CHANNELS, train, write_json_atomic, write_text_atomic
+from .maps.store import kind_of
+from .train import CHANNELS, DEFAULTS, train, write_json_atomic, write_text_atomic
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
 #: metrics.json entries aggregated over seeds, with how the table prints them.
@@ -53,20 +53,25 @@ def read_grid(path: str | os.PathLike) -> tuple[dict, list[dict], dict]:
     return dict(grid.get("base", {})), list(grid["configs"]), dict(grid.get("maps", {}))
 
 
-def map_specs(maps: Mapping[str, Mapping]) -> dict[str, tuple[MapSpec, str | None]]:
+def grid_map_specs(maps: Mapping[str, Mapping]) -> dict[str, tuple[MapSpec, str | None]]:
     """``{name: (spec, variant)}`` of a grid's ``maps`` section, checked: each name is its kind
     or ``kind@variant``."""
     out = {}
     for name, entry in maps.items():
-        if not isinstance(entry, Mapping) or set(entry) - {"kind", "params"} or "kind" not in entry:
+        if (not isinstance(entry, Mapping) or set(entry) - {"kind", "params"} or "kind" not in entry
+                or not isinstance(entry.get("params", {}), Mapping)):
             raise ValueError(f"maps[{name!r}] must be {{\"kind\": KIND, \"params\": {{...}}}}, got {entry!r}")
-        kind, variant = name.partition("@")[0], (name.partition("@")[2] if "@" in name else None)
-        if kind != entry["kind"]:
+        if kind_of(name) != entry["kind"]:
             raise ValueError(f"maps[{name!r}] has kind {entry['kind']!r}; a map name is KIND or KIND@VARIANT of its kind")
-        map_name(kind, variant)
-        params = {k: tuple(v) if isinstance(v, list) else v for k, v in dict(entry.get("params", {})).items()}
-        out[name] = (MapSpec(kind, params), variant)
+        params = {k: tuple(v) if isinstance(v, list) else v for k, v in entry.get("params", {}).items()}
+        out[name] = (MapSpec(entry["kind"], params), name.partition("@")[2] if "@" in name else None)
     return out
+
+
+def _stage1_ref(settings: Mapping) -> str | None:
+    """The config name in a ``"stage1_run": "@NAME"`` setting, else ``None``."""
+    ref = settings.get("stage1_run")
+    return ref[1:] if isinstance(ref, str) and ref.startswith("@") else None
 
 
 def ablate(configs: Sequence[Mapping], seeds: Sequence[int], out: str | os.PathLike, base: Mapping | None = None,
@@ -76,7 +81,7 @@ def ablate(configs: Sequence[Mapping], seeds: Sequence[int], out: str | os.PathL
 
     ``maps`` (a grid's ``maps`` section) are computed first where missing."""
     base = dict(base or {})
-    specs = map_specs(maps or {})
+    specs = grid_map_specs(maps or {})
     names = [c.get("name") for c in configs]
     if not configs or any(not isinstance(n, str) or not _NAME.match(n) for n in names) or len(set(names)) != len(names):
         raise ValueError(f"configs must be a non-empty list of dicts with distinct file-safe 'name's, got names {names}")
@@ -86,11 +91,17 @@ def ablate(configs: Sequence[Mapping], seeds: Sequence[int], out: str | os.PathL
     for key in ("seed", "out"):
         if key in base or any(key in c for c in configs):
             raise ValueError(f"{key!r} is set by ablate itself; remove it from the base and the configs")
+    unknown = sorted({k for c in (base, *configs) for k in c} - set(DEFAULTS) - {"name"})
+    if unknown:
+        raise ValueError(f"unknown training keys {unknown} in the grid's base or configs; expected keys of fusionservo.train.DEFAULTS")
     for i, cfg in enumerate(configs):
-        ref = cfg.get("stage1_run")
-        if isinstance(ref, str) and ref.startswith("@") and ref[1:] not in names[:i]:
-            raise ValueError(f"config {cfg['name']!r}: stage1_run {ref!r} must name an earlier config, one of {names[:i]}")
-    for data in dict.fromkeys(str(c.get("data", base.get("data"))) for c in configs) if specs else ():
+        merged = {**base, **cfg}
+        ref = _stage1_ref(merged)
+        if ref is not None and ref not in names[:i]:
+            raise ValueError(f"config {cfg['name']!r}: stage1_run '@{ref}' must name an earlier config, one of {names[:i]}")
+        if merged.get("data") is None:
+            raise ValueError(f"config {cfg['name']!r} has no 'data': set it in the grid's base or pass --data")
+    for data in dict.fromkeys(str({**base, **c}["data"]) for c in configs) if specs else ():
         for spec, variant in specs.values():
             compute_maps(data, spec, progress=progress, variant=variant)
     out = Path(out)
@@ -99,9 +110,9 @@ def ablate(configs: Sequence[Mapping], seeds: Sequence[int], out: str | os.PathL
     for cfg in configs:
         settings = {k: v for k, v in cfg.items() if k != "name"}
         per_seed = []
+        ref = _stage1_ref({**base, **settings})
         for seed in seeds:
-            ref = settings.get("stage1_run")
-            stage1 = {"stage1_run": out / ref[1:] / f"seed{seed}"} if isinstance(ref, str) and ref.startswith("@") else {}
+            stage1 = {"stage1_run": out / ref / f"seed{seed}"} if ref is not None else {}
             run = train({**base, **settings, **stage1, "seed": seed, "out": out / cfg["name"] / f"seed{seed}",
                          "resume": True, "progress": progress})
             result = evaluate(run, split, max_pairs, progress=progress)

@@ -27,6 +27,7 @@ import numpy as np
 
 from ._validate import read_json
 from .export import SIDECAR_VERSION, sidecar_path
+from .maps.store import record_name
 
 
 class Policy:
@@ -48,7 +49,7 @@ class Policy:
         self.path, self.spec = path, spec
         self.image_size = tuple(spec["image_size"])
         self.map_specs = list(spec["map_specs"])
-        self.maps = [m.get("name", m["kind"]) for m in self.map_specs]
+        self.maps = [record_name(m) for m in self.map_specs]
         self._run = self._onnx() if path.suffix == ".onnx" else self._torchscript()
 
     def _onnx(self):
@@ -110,7 +111,7 @@ class Policy:
         parts = [self._image(desired_rgb, "desired_rgb"), self._image(current_rgb, "current_rgb")]
         pairs = {}
         for spec in self.map_specs:
-            kind = spec.get("name", spec["kind"])
+            kind = record_name(spec)
             value = maps[kind]
             if not (isinstance(value, (tuple, list)) and len(value) == 2):
                 raise ValueError(f"maps[{kind!r}] must be a pair (current_map, desired_map)")
@@ -130,7 +131,7 @@ class Policy:
         out = {}
         for spec in self.map_specs:
             norm = MomentNormalization.from_dict(spec["normalization"]) if spec.get("normalization") else None
-            out[spec.get("name", spec["kind"])] = finish(MapSpec(spec["kind"], spec["params"]).compute(image[None]), norm)[0]
+            out[record_name(spec)] = finish(MapSpec(spec["kind"], spec["params"]).compute(image[None]), norm)[0]
         return out
 
     def __call__(self, current_rgb: np.ndarray, desired_rgb: np.ndarray,

@@ -181,7 +181,8 @@ def run_episodes(
     paths = None
     if mcap_dir is not None:
         Path(mcap_dir).mkdir(parents=True, exist_ok=True)
-        safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in label)
+        # As fusionservo-loop: safe characters, the last 120, no leading dot (no hidden files).
+        safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in label)[-120:].lstrip("._") or "policy"
         paths = [str(Path(mcap_dir) / f"{safe}_{i:03d}.mcap") for i in range(len(starts_m))]
     args, core_settings = scene.core_args(), settings.to_core()
     if isinstance(controller, str):

@@ -38,7 +38,7 @@ class PairDataset(TorchDataset):
         self.pairs = pairs
         self.labels = ds.labels(pairs, lam).astype(np.float32)
         if isinstance(maps, str):
-            raise ValueError(f"maps must be a list of map kinds, got the string {maps!r}")
+            raise ValueError(f"maps must be a list of map names (KIND or KIND@VARIANT), got the string {maps!r}")
         self.maps = tuple(maps)
         stored = [load_maps(ds, kind) for kind in self.maps]
         self.map_files = [m.folder / "maps.npy" for m in stored]

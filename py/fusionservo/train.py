@@ -71,6 +71,7 @@ from . import __version__
 from ._validate import read_json
 from .dataset import load as load_dataset
 from .models import FusionNet, build, file_sha256, transfer_map_filters
+from .maps.store import record_name
 from .torch_data import PairDataset
 
 FORMAT_VERSION = 1
@@ -234,7 +235,7 @@ def resolve_config(config: Mapping) -> dict:
         if cfg[key] not in allowed:
             raise ValueError(f"{key} must be one of {allowed}, got {cfg[key]!r}")
     if not cfg["use_images"] and not cfg["maps"]:
-        raise ValueError("use_images=False (maps alone, seed 001 Fig. 5 top) needs at least one map kind")
+        raise ValueError("use_images=False (maps alone, seed 001 Fig. 5 top) needs at least one map")
     if cfg["stage1_run"] is not None and not (cfg["use_images"] and cfg["maps"]):
         raise ValueError("stage1_run initializes the map channels of a network that sees images and maps")
     return cfg
@@ -255,7 +256,7 @@ def parse_maps(maps: str | Sequence[str] | None) -> list[str]:
         maps = [] if maps.strip().lower() in ("", "none") else [m.strip() for m in maps.split(",")]
     maps = list(maps)
     if any(not isinstance(m, str) or not m for m in maps) or len(set(maps)) != len(maps):
-        raise ValueError(f"maps must be distinct map-kind names, got {maps!r}")
+        raise ValueError(f"maps must be distinct map names (KIND or KIND@VARIANT), got {maps!r}")
     return maps
 
 
@@ -310,7 +311,7 @@ def channel_order(map_specs: Sequence[Mapping], use_images: bool = True) -> list
     for a in (1, 2):
         for spec in map_specs:
             n = int(spec["channels"])
-            names += [f"A{a}.{spec.get('name', spec['kind'])}" + (f"[{i}]" if n > 1 else "") for i in range(n)]
+            names += [f"A{a}.{record_name(spec)}" + (f"[{i}]" if n > 1 else "") for i in range(n)]
     return names
 
 

@@ -9,7 +9,7 @@ use fusionservo_sim::robot::{FreeCamera, Robot, Ur5Arm, Ur5Config};
 use fusionservo_sim::servo_loop::LoopConfig;
 use fusionservo_vision::warp::PlanarScene;
 use serde::{Deserialize, Serialize};
-use std::path::{Path, PathBuf};
+use std::path::{Component, Path, PathBuf};
 
 
 /// A world-frame camera pose `(x, y, z, φ, θ, ψ)`, m and rad.
@@ -40,10 +40,16 @@ impl ControllerKind {
         }
     }
 
-    /// The name as a file-name part: characters other than letters, digits, `-`, `_` and `.`
-    /// become `_` (as `fusionservo servo` names its MCAP files).
+    /// The name as a file-name part, by the rule `fusionservo servo` names its MCAP files with:
+    /// characters other than letters, digits, `-`, `_` and `.` become `_`, only the last 120 are
+    /// kept, and leading `.` / `_` go (no hidden files); `policy` if nothing is left.
     pub fn file_name(&self) -> String {
-        self.name().chars().map(|c| if c.is_alphanumeric() || "-_.".contains(c) { c } else { '_' }).collect()
+        let safe: Vec<char> = self.name().chars().map(|c| if c.is_alphanumeric() || "-_.".contains(c) { c } else { '_' }).collect();
+        let tail: String = safe[safe.len().saturating_sub(120)..].iter().collect();
+        match tail.trim_start_matches(['.', '_']) {
+            "" => "policy".into(),
+            t => t.into(),
+        }
     }
 }
 
@@ -135,7 +141,8 @@ fn default_image_every() -> usize {
 }
 
 impl Config {
-    /// Reads, parses and checks `path`; relative `dataset` and `out` become relative to its folder.
+    /// Reads, parses and checks `path`; relative `dataset`, `out` and policy paths become relative
+    /// to its folder (a policy's path, its name, without `.` components).
     pub fn load(path: &Path) -> Result<Config, String> {
         let text = std::fs::read_to_string(path)
             .map_err(|e| format!("cannot read config {}: {e}; expected a readable JSON file", path.display()))?;
@@ -145,7 +152,7 @@ impl Config {
         config.dataset = base.join(&config.dataset);
         config.out = base.join(&config.out);
         if let ControllerKind::Policy(policy) = &mut config.controller {
-            *policy = base.join(&*policy);
+            *policy = base.join(&*policy).components().filter(|c| !matches!(c, Component::CurDir)).collect();
         }
         config.validate().map_err(|e| format!("config {}: {e}", path.display()))?;
         Ok(config)
@@ -214,6 +221,8 @@ mod tests {
         let c = parse(r#"{"dataset": "d", "controller": "runs/a b/model.onnx", "starts": [[0, 0, 1, 3, 0, 0]], "out": "o"}"#).unwrap();
         assert_eq!(c.controller, ControllerKind::Policy("runs/a b/model.onnx".into()));
         assert_eq!((c.controller.name().as_str(), c.controller.file_name().as_str()), ("runs/a b/model.onnx", "runs_a_b_model.onnx"));
+        assert_eq!(ControllerKind::Policy("./m.onnx".into()).file_name(), "m.onnx");
+        assert_eq!(ControllerKind::Policy(format!("/{}/m.pt", "d".repeat(300)).into()).file_name().len(), 120);
         assert_eq!(serde_json::to_value(&c).unwrap()["controller"], "runs/a b/model.onnx");
         assert_eq!(serde_json::to_value(parse(r#"{"dataset": "d", "controller": "ibvs", "starts": [[0, 0, 1, 3, 0, 0]], "out": "o"}"#).unwrap()).unwrap()["controller"], "ibvs");
     }

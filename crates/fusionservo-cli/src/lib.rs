@@ -14,14 +14,14 @@ pub mod dataset;
 pub mod policy;
 
 use config::{pose_matrix, Config, ControllerKind, Pose};
-use fusionservo_sim::controller::Controller;
-use policy::Policy;
 use fusionservo_core::Mat4;
+use fusionservo_sim::controller::{Controller, Observation};
 use fusionservo_sim::episode::{EpisodeMetrics, StopReason};
 use fusionservo_sim::mcap_log::{EpisodeMeta, McapEpisodeWriter};
 use fusionservo_sim::robot::Robot;
 use fusionservo_sim::servo_loop::{run_episode, Episode};
 use fusionservo_vision::warp::PlanarScene;
+use policy::Policy;
 use rayon::prelude::*;
 use serde::Serialize;
 use std::ffi::OsString;
@@ -124,15 +124,15 @@ impl fmt::Display for Aggregate {
 /// `OUT/summary.json` and, if asked, `OUT/mcap/<controller>_<iii>.mcap`.
 ///
 /// Everything that can be checked before an episode starts is — the config, the dataset, that
-/// the desired and start cameras see the plane, that the UR5 reaches every start — so bad input
-/// writes nothing.
+/// the desired and start cameras see the plane, that the UR5 reaches every start, that a policy
+/// loads and answers at the desired view — so bad input writes nothing.
 pub fn run(config_path: &Path) -> Result<Summary, String> {
     let mut config = Config::load(config_path)?;
     let data = dataset::load(&config.dataset)?;
     let scene = &data.scene;
     let desired_pose = *config.desired.get_or_insert(data.reference_pose);
     let desired = pose_matrix(&desired_pose);
-    check_view(scene, &desired, &format!("desired {desired_pose:?}"))?;
+    let desired_view = check_view(scene, &desired, &format!("desired {desired_pose:?}"))?;
     let robots = config
         .starts
         .par_iter()
@@ -146,7 +146,20 @@ pub fn run(config_path: &Path) -> Result<Summary, String> {
         .collect::<Result<Vec<_>, String>>()?;
 
     let policy = match &config.controller {
-        ControllerKind::Policy(path) => Some(Policy::load(path, config.controller.name())?),
+        ControllerKind::Policy(path) => {
+            // One command at the desired view: a policy that cannot run on these images fails here.
+            let probe = Observation {
+                step: 0,
+                camera_pose: &desired,
+                desired_pose: &desired,
+                image: &desired_view,
+                desired_image: &desired_view,
+                width: scene.width(),
+                height: scene.height(),
+                k: scene.k(),
+            };
+            Some(Policy::load(path, config.controller.name(), &probe)?)
+        }
         _ => None,
     };
 
@@ -190,10 +203,11 @@ pub fn run(config_path: &Path) -> Result<Summary, String> {
     Ok(summary)
 }
 
-/// Fails unless the camera at `pose` sees the scene's plane (so the episode can render step 0).
-fn check_view(scene: &PlanarScene, pose: &Mat4, what: &str) -> Result<(), String> {
+/// The view from `pose`; fails unless the camera sees the scene's plane (so the episode can render step 0).
+fn check_view(scene: &PlanarScene, pose: &Mat4, what: &str) -> Result<Vec<u8>, String> {
     let mut view = vec![0u8; scene.view_len()];
-    scene.render(pose, &mut view).map_err(|e| format!("{what}: {e}; expected a camera that sees the dataset's plane"))
+    scene.render(pose, &mut view).map_err(|e| format!("{what}: {e}; expected a camera that sees the dataset's plane"))?;
+    Ok(view)
 }
 
 /// One episode, logged to `mcap` when given.

@@ -3,7 +3,7 @@
 //! each step calls it through [`fusionservo_pycontroller::PyController`] — the same path as
 //! `fusionservo servo`, so both give the same episodes.
 
-use fusionservo_sim::controller::Controller;
+use fusionservo_sim::controller::{Controller, Observation};
 use std::path::Path;
 
 #[cfg(feature = "python")]
@@ -28,8 +28,9 @@ if venv:
 ";
 
     impl Policy {
-        /// Loads `path` with `fusionservo.servo.load_controller`; `name` labels its episodes.
-        pub fn load(path: &Path, name: String) -> Result<Policy, String> {
+        /// Loads `path` with `fusionservo.servo.load_controller` and asks it for one command on
+        /// `probe`, so a policy for other images fails before any episode; `name` labels its episodes.
+        pub fn load(path: &Path, name: String, probe: &Observation<'_>) -> Result<Policy, String> {
             Python::attach(|py| {
                 py.run(SITE, None, None).map_err(|e| format!("embedded Python: {e}"))?;
                 let servo = py.import("fusionservo.servo").map_err(|e| {
@@ -47,6 +48,10 @@ if venv:
                     .getattr("load_controller")
                     .and_then(|f| f.call1((path.to_string_lossy().into_owned(),)))
                     .map_err(|e| format!("cannot load the policy {}: {e}", path.display()))?;
+                PyController::new(callable.clone(), name.clone())
+                    .map_err(|e| e.to_string())?
+                    .command(probe)
+                    .map_err(|e| format!("the policy {} cannot run on this dataset's images: {e}", path.display()))?;
                 Ok(Policy { callable: callable.unbind(), name })
             })
         }
@@ -79,7 +84,7 @@ mod embedded {
 
     impl Policy {
         /// Always fails: this build has no interpreter to run `path` in.
-        pub fn load(path: &Path, _name: String) -> Result<Policy, String> {
+        pub fn load(path: &Path, _name: String, _probe: &Observation<'_>) -> Result<Policy, String> {
             Err(format!(
                 "this fusionservo-loop was built without the `python` feature, so it cannot run the policy {}; \
                  expected a build with default features (cargo build --release -p fusionservo-cli) or `fusionservo servo`",

@@ -200,3 +200,14 @@ fn binary_runs_ibvs_and_prints_one_line_per_episode() {
     assert!(lines[2].starts_with("2 episodes success_rate=1.000 strict_success_rate=1.000"), "{stdout}");
     assert!(dir.join("out").join(SUMMARY).exists() && !dir.join("out/mcap").exists());
 }
+
+#[test]
+fn a_policy_path_is_taken_from_the_config_folder_and_checked_before_writing() {
+    let err = error_of(
+        "relative_policy",
+        serde_json::json!({"dataset": "data", "controller": "./policies/missing.onnx", "starts": starts(), "out": "out"}),
+    );
+    let resolved = scratch_path("relative_policy").join("policies/missing.onnx");
+    assert!(err.contains(&format!("policy {}", resolved.display())), "{err}");
+    assert!(!scratch_path("relative_policy").join("out").exists());
+}

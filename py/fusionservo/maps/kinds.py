@@ -19,12 +19,13 @@ training images (seed 001 eq. 10) and stored with the maps, for reuse at inferen
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .moments import moment_maps
-from .points import DETECTORS, point_maps
+from .points import DETECTORS, point_maps, surf_keypoints
 from .segmentation import segmentation_map
 
 SEG_VARIANTS = {"seg": "region", "seg-binary": "binary", "seg-dilate": "dilate", "seg-erode": "erode"}
@@ -68,6 +69,12 @@ class MapSpec:
         grid = tuple(p.pop("grid", (12, 16)))
         return np.stack([moment_maps(im, kind=MOMENT_KINDS[self.kind], grid=grid, **p) for im in images])
 
+    def canonical(self) -> "MapSpec":
+        """The same maps with every size-independent default written out (``None`` values dropped),
+        so specs that compute the same maps compare equal however their parameters were given."""
+        given = {k: list(v) if isinstance(v, tuple) else v for k, v in self.params.items() if v is not None}
+        return MapSpec(self.kind, {**_fixed_defaults(self.kind), **given})
+
     def to_dict(self) -> dict:
         """JSON-able record of the kind and its parameters."""
         return {"kind": self.kind, "params": {k: list(v) if isinstance(v, tuple) else v for k, v in self.params.items()}}
@@ -75,6 +82,21 @@ class MapSpec:
 
 def _family(kind: str) -> str:
     return "points" if kind in DETECTORS else "seg" if kind in SEG_VARIANTS else "moments"
+
+
+def _fixed_defaults(kind: str) -> dict:
+    """The defaults of ``kind``'s parameters that do not depend on the image size, read from the
+    functions that apply them (the kernel and segmentation radii scale with the size: left out)."""
+    if kind in MOMENT_KINDS:
+        fn, keys = moment_maps, ("grid", "overlap", "foreground")
+    elif kind in ("seg-dilate", "seg-erode"):
+        fn, keys = segmentation_map, ("disturb_px",)
+    elif kind == "surf":
+        fn, keys = surf_keypoints, ("hessian_threshold", "n_octaves", "n_octave_layers")
+    else:
+        return {}
+    defaults = inspect.signature(fn).parameters
+    return {k: list(defaults[k].default) if isinstance(defaults[k].default, tuple) else defaults[k].default for k in keys}
 
 
 _PARAMS = {

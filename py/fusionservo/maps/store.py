@@ -15,6 +15,7 @@ import json
 import os
 import re
 from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,6 +39,12 @@ def map_name(kind: str, variant: str | None = None) -> str:
     if not isinstance(variant, str) or not _VARIANT.match(variant):
         raise ValueError(f"map variant must be letters, digits and - _ . + (not first), got {variant!r}")
     return f"{kind}@{variant}"
+
+
+def record_name(record: Mapping) -> str:
+    """The map name of a stored or exported map record (records written before names existed
+    carry only their kind, which was their name)."""
+    return record.get("name", record["kind"])
 
 
 def kind_of(name: str) -> str:
@@ -93,7 +100,9 @@ def load_maps(dataset: Dataset | str | os.PathLike, name: str) -> StoredMaps:
         how = f"--kind {kind}" + (f" --variant {name.partition('@')[2]} (with that variant's parameters)" if "@" in name else "")
         raise DatasetError(f"maps {name!r} are not computed for {ds.root}: run `fusionservo maps --data {ds.root} {how}`")
     meta = json.loads((f / "maps.json").read_text())
-    meta.setdefault("name", kind)
+    meta["name"] = name  # the folder asked for, even if it was copied or renamed
+    if meta.get("kind") != kind:
+        raise DatasetError(f"{f}/maps.json holds {meta.get('kind')!r} maps; the name {name!r} needs {kind!r} maps")
     if meta.get("format_version") != FORMAT_VERSION:
         raise DatasetError(f"{f}/maps.json: format_version {meta.get('format_version')!r} is not supported (expected {FORMAT_VERSION})")
     maps = np.load(f / "maps.npy", mmap_mode="r")
@@ -123,16 +132,19 @@ def compute_maps(
     ds = dataset if isinstance(dataset, Dataset) else load(dataset)
     name = map_name(spec.kind, variant)
     out = folder(ds.root, name)
+    spec = spec.canonical()
     record = {"format_version": FORMAT_VERSION, "name": name, **spec.to_dict(), "channels": spec.channels,
               "n_images": ds.n_images, "image_size": list(ds.image_size)}
     if (out / "maps.json").is_file():
         existing = json.loads((out / "maps.json").read_text())
-        existing.setdefault("name", spec.kind)
+        existing["name"] = name
+        if existing.get("kind") == spec.kind:
+            existing["params"] = MapSpec(spec.kind, existing.get("params") or {}).canonical().params
         if {k: existing.get(k) for k in record} == record and not overwrite:
             return load_maps(ds, name)
         if not overwrite:
             raise ValueError(f"{out} holds {name!r} maps with other parameters ({existing.get('params')}); "
-                             "pass overwrite=True (--overwrite), or keep both under another variant name")
+                             "pass overwrite=True (`fusionservo maps --overwrite`), or keep both under another variant name")
     n, (h, w) = ds.n_images, ds.image_size
     with staged_folder(out) as tmp:
         dtype = np.float32 if spec.is_real_valued else np.uint8
