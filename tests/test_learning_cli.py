@@ -116,6 +116,13 @@ def test_ablation_computes_grid_maps_and_chains_two_stages(data, tmp_path, capsy
         ablate([{"name": "a", "gain": 2}], [0], tmp_path / "x", base)
     assert main(["ablate", "--grid", str(grid), "--out", str(out), "--set", "lr"]) == 2
     assert "--set must be KEY=VALUE" in capsys.readouterr().err
+    assert main(["ablate", "--grid", str(grid), "--out", str(out), "--configs", "two-stage", "--quiet"]) == 2
+    assert "stage1_run '@maps-only' must name an earlier config" in capsys.readouterr().err
+    assert main(["ablate", "--grid", str(grid), "--out", str(out), "--configs", "nope"]) == 2
+    assert "--configs names ['nope']" in capsys.readouterr().err
+    assert main(["ablate", "--grid", str(grid), "--seeds", "4", "--out", str(out), "--configs", "maps-only",
+                 "--max-pairs", "6", "--quiet", "--set", "lr=0.0003"]) == 0
+    assert [r["name"] for r in json.loads(capsys.readouterr().out)["rows"]] == ["maps-only"]
 
 
 def test_seed001_grid_covers_the_paper_ablation():

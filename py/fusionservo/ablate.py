@@ -10,7 +10,7 @@ where it stopped.
 A grid file for the CLI is JSON: ``{"base": {...}, "configs": [{"name": "surf", "maps": ["surf"]}, …]}``;
 the keys are those of :data:`fusionservo.train.DEFAULTS`. An optional ``"maps": {NAME: {"kind":
 KIND, "params": {...}}}`` section lists the maps the configs fuse; ablate computes the missing
-ones on every dataset the configs use before training (``NAME`` is ``KIND`` or
+ones that the configs use on every dataset they use before training (``NAME`` is ``KIND`` or
 ``KIND@VARIANT``, see :mod:`fusionservo.maps.store`). A two-stage config (seed 001 Fig. 5)
 names its first stage as ``"stage1_run": "@NAME"``: the same seed's run of the earlier config
 ``NAME`` (a maps-only one).
@@ -101,9 +101,11 @@ def ablate(configs: Sequence[Mapping], seeds: Sequence[int], out: str | os.PathL
             raise ValueError(f"config {cfg['name']!r}: stage1_run '@{ref}' must name an earlier config, one of {names[:i]}")
         if merged.get("data") is None:
             raise ValueError(f"config {cfg['name']!r} has no 'data': set it in the grid's base or pass --data")
-    for data in dict.fromkeys(str({**base, **c}["data"]) for c in configs) if specs else ():
-        for spec, variant in specs.values():
-            compute_maps(data, spec, progress=progress, variant=variant)
+    used = {m for c in configs for m in {**base, **c}.get("maps", [])}
+    for data in dict.fromkeys(str({**base, **c}["data"]) for c in configs):
+        for name, (spec, variant) in specs.items():
+            if name in used:
+                compute_maps(data, spec, progress=progress, variant=variant)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []

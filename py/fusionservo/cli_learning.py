@@ -58,6 +58,13 @@ def _ablate(args: argparse.Namespace) -> int:
     from .ablate import ablate, read_grid
 
     base, configs, maps = read_grid(args.grid)
+    if args.configs:
+        wanted = [n.strip() for n in args.configs.split(",")]
+        known = [c.get("name") for c in configs]
+        missing = [n for n in wanted if n not in known]
+        if missing:
+            raise ValueError(f"--configs names {missing} that {args.grid} does not have; it has {known}")
+        configs = [c for c in configs if c.get("name") in wanted]
     if args.data:
         base["data"] = args.data
     for item in args.set:
@@ -129,6 +136,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ab.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (default 0,1,2)")
     ab.add_argument("--out", required=True, help="ablation folder")
     ab.add_argument("--data", help="dataset folder (overrides the grid's base)")
+    ab.add_argument("--configs", help="comma-separated config names: run only these, in the grid's order")
     ab.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a key of the grid's base (VALUE read as JSON, else as a string), e.g. --set arch=resnet18")
     ab.add_argument("--split", choices=["val", "test"], default="test", help="evaluation split (default test)")
