@@ -23,6 +23,13 @@ def _plt():
     return plt
 
 
+def _save(fig, path: str | Path, dpi: int) -> Path:
+    """Writes ``fig`` to ``path`` and frees it."""
+    fig.savefig(path, dpi=dpi)
+    _plt().close(fig)
+    return Path(path)
+
+
 def legend_labels(names: Sequence[str]) -> dict[str, str]:
     """Short legend labels: policy paths lose the folders they all share (a lone path keeps its
     last four parts), so ``…/ablation/surf/seed0/export/model.onnx`` reads ``surf/seed0/export/model.onnx``."""
@@ -54,9 +61,7 @@ def plot_twists(results: Sequence[EpisodeResult], path: str | Path, title: str =
     uniq = dict(zip(labels, handles))
     fig.legend(uniq.values(), uniq.keys(), loc="outside lower center", ncol=min(len(uniq), 4), fontsize=8)
     fig.suptitle(title or "camera twist commanded by each controller")
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path, 100)
 
 
 def plot_pixel_mse(results: Sequence[EpisodeResult], path: str | Path, title: str = "") -> Path:
@@ -69,9 +74,7 @@ def plot_pixel_mse(results: Sequence[EpisodeResult], path: str | Path, title: st
     ax.set(xlabel="time (s)", ylabel="pixel MSE (0–255²)", title=title or "pixel MSE to the desired image")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path, 100)
 
 
 def plot_errors(results: Sequence[EpisodeResult], path: str | Path) -> Path:
@@ -87,9 +90,7 @@ def plot_errors(results: Sequence[EpisodeResult], path: str | Path) -> Path:
     for ax in axes:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path, 100)
 
 
 def montage(results: Sequence[EpisodeResult], path: str | Path) -> Path:
@@ -107,6 +108,4 @@ def montage(results: Sequence[EpisodeResult], path: str | Path) -> Path:
             ax.imshow(im)
             ax.set_title(f"{label[r.controller]}: {t}" if t == "desired" else t, fontsize=8)
             ax.axis("off")
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path, 90)

@@ -133,7 +133,7 @@ pub fn run(config_path: &Path) -> Result<Summary, String> {
     let desired_pose = *config.desired.get_or_insert(data.reference_pose);
     let desired = pose_matrix(&desired_pose);
     let desired_view = check_view(scene, &desired, &format!("desired {desired_pose:?}"))?;
-    let robots = config
+    let mut robots = config
         .starts
         .par_iter()
         .enumerate()
@@ -184,10 +184,7 @@ pub fn run(config_path: &Path) -> Result<Summary, String> {
     };
     let episodes = match &policy {
         // The interpreter runs one policy call at a time: its episodes go one after the other.
-        Some(policy) => {
-            let mut robots = robots;
-            policy.episodes(robots.len(), |i, controller| row(i, robots[i].as_mut(), controller))?
-        }
+        Some(policy) => policy.episodes(robots.len(), |i, controller| row(i, robots[i].as_mut(), controller))?,
         None => robots
             .into_par_iter()
             .enumerate()
