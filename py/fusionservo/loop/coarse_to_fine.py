@@ -1,0 +1,88 @@
+"""Coarse-to-fine servoing: a learned policy brings the camera near the goal, a classical stage finishes.
+
+The learned policy (``coarse``) has a wide basin but a coarse final accuracy; photometric visual
+servoing (``fine``, :class:`~fusionservo.loop.photometric.PhotometricServo`) is accurate to a
+fraction of a millimetre but only from small offsets. The hand-over is decided from the images
+alone, by the fine stage's photometric cost, with hysteresis so that the stage does not chatter.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+Controller = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+#: Default hand-over thresholds on the photometric cost (mean squared grey error, 0–255 scale),
+#: measured on the coffee scene with the default PhotometricServo (see CoarseToFine).
+TAU_IN = 1000.0
+TAU_OUT = 2000.0
+
+
+class CoarseToFine:
+    """The loop's callable ``(current_rgb, desired_rgb) → (6,)`` twist, switching between two stages.
+
+    Switch rule, evaluated at every call before a command is produced, with
+    ``c = cost(current, desired)`` (default ``fine.cost``, the photometric cost):
+
+    - the stage starts as ``"coarse"`` (and again after :meth:`reset`);
+    - in ``"coarse"``: if ``c < tau_in`` the stage becomes ``"fine"``;
+    - in ``"fine"``: if ``c > tau_out`` the stage becomes ``"coarse"`` (``tau_out > tau_in``: hysteresis);
+    - the command is that of the stage after the update.
+
+    ``tau_in`` must lie inside the fine stage's basin of convergence with margin, and ``tau_out``
+    above the cost the fine stage itself passes through on its way to the goal (photometric
+    servoing is not monotone in the cost), so that a converging fine stage is never interrupted.
+
+    Attributes: ``stage`` (the stage that produced the last command), ``switches`` (number of stage
+    changes since the last reset), ``stages`` and ``costs`` (per call, since the last reset).
+    The state persists across calls: call :meth:`reset` before each new episode.
+    """
+
+    def __init__(self, coarse: Controller, fine: Controller, tau_in: float = TAU_IN, tau_out: float = TAU_OUT,
+                 cost: Callable[[np.ndarray, np.ndarray], float] | None = None, name: str | None = None):
+        if not (callable(coarse) and callable(fine)):
+            raise ValueError(f"coarse and fine must be callables (current, desired) → twist, got {type(coarse).__name__} and {type(fine).__name__}")
+        if cost is None:
+            cost = getattr(fine, "cost", None)
+            if not callable(cost):
+                raise ValueError("fine has no cost(current, desired) method: pass cost= explicitly")
+        if not (math.isfinite(tau_in) and math.isfinite(tau_out) and 0 <= tau_in < tau_out):
+            raise ValueError(f"thresholds must be finite with 0 ≤ tau_in < tau_out, got tau_in={tau_in}, tau_out={tau_out}")
+        self.coarse, self.fine, self.cost = coarse, fine, cost
+        self.tau_in, self.tau_out = float(tau_in), float(tau_out)
+        self.name = name or f"coarse-to-fine({getattr(coarse, 'name', 'coarse')}→{getattr(fine, 'name', 'fine')})"
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the coarse stage, with empty per-call records (start of an episode)."""
+        self.stage = "coarse"
+        self.switches = 0
+        self.stages: list[str] = []
+        self.costs: list[float] = []
+
+    def update(self, c: float) -> str:
+        """Applies the switch rule to the cost ``c`` and returns the stage in charge."""
+        if self.stage == "coarse" and c < self.tau_in:
+            self.stage, self.switches = "fine", self.switches + 1
+        elif self.stage == "fine" and c > self.tau_out:
+            self.stage, self.switches = "coarse", self.switches + 1
+        self.stages.append(self.stage)
+        self.costs.append(float(c))
+        return self.stage
+
+    def __call__(self, current: np.ndarray, desired: np.ndarray) -> np.ndarray:
+        stage = self.update(float(self.cost(current, desired)))
+        controller = self.fine if stage == "fine" else self.coarse
+        return np.asarray(controller(current, desired), np.float64)
+
+    def report(self) -> dict:
+        """Per-episode record for ``EpisodeResult.extra``: switches, steps per stage, first fine step."""
+        first = self.stages.index("fine") if "fine" in self.stages else None
+        return {"switches": self.switches, "coarse_steps": self.stages.count("coarse"),
+                "fine_steps": self.stages.count("fine"), "first_fine_step": first}
+
+
+__all__ = ["CoarseToFine", "TAU_IN", "TAU_OUT"]
