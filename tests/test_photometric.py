@@ -71,6 +71,13 @@ class TestServo:
         assert r.rotation_error[-1] < r.rotation_error[0] / 10
         assert servo.last_cost < 0.1 * servo.cost(scene.render(start), scene.image)
 
+    def test_cost_of_a_uniform_image_is_variance_plus_bias(self, scene: Scene, servo: PhotometricServo):
+        # mean((g − I*)²) = var(I*) + (g − mean I*)² = contrast/2 + bias²: a uniform grey g stays g under the blur.
+        uniform = np.full_like(scene.image, 100)
+        mean = servo._interior(servo.feature(scene.image)).mean()
+        expected = servo.contrast(scene.image) / 2 + (100 - mean) ** 2
+        assert servo.cost(uniform, scene.image) == pytest.approx(expected, rel=1e-9)
+
     def test_zero_error_gives_zero_twist_and_cost(self, scene: Scene, servo: PhotometricServo):
         np.testing.assert_array_equal(servo(scene.image, scene.image), np.zeros(6))
         assert servo.last_cost == 0.0

@@ -16,9 +16,9 @@ import numpy as np
 Controller = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 #: Default hand-over thresholds on the photometric cost (mean squared grey error, 0–255 scale),
-#: measured on the coffee scene with the default PhotometricServo (see CoarseToFine).
-TAU_IN = 1000.0
-TAU_OUT = 2000.0
+#: measured on the 227×227 coffee scene with the default PhotometricServo (see CoarseToFine).
+TAU_IN = 1500.0
+TAU_OUT = 3000.0
 
 
 class CoarseToFine:
@@ -33,8 +33,16 @@ class CoarseToFine:
     - the command is that of the stage after the update.
 
     ``tau_in`` must lie inside the fine stage's basin of convergence with margin, and ``tau_out``
-    above the cost the fine stage itself passes through on its way to the goal (photometric
-    servoing is not monotone in the cost), so that a converging fine stage is never interrupted.
+    above any cost the fine stage passes through on its way to the goal, so that a converging
+    fine stage is never interrupted. The defaults were measured on the coffee scene (227×227,
+    free camera, 700 steps of 40 ms, the default PhotometricServo, 60 starts from the dataset,
+    σ×2 and σ×4 spreads): from an initial cost below 2500 the fine stage alone reached < 1 mm and
+    < 0.1° from 18 of 18 starts, from 2500–3000 from 5 of 9, above 3000 from 1 of 33; along every
+    converging run the cost only decreased. ``tau_in = 1500`` sits at 0.6× the edge of that basin;
+    ``tau_out = 3000``, the edge itself, gives up on the fine stage only once it has left the
+    basin, and the 2× gap keeps the stage from chattering. The cost scales with the texture's
+    contrast (2·var(I*) = 7441 on coffee): for another scene scale both thresholds by its
+    ``2·var(I*)`` (:meth:`PhotometricServo.contrast`) / 7441, or measure them again.
 
     Attributes: ``stage`` (the stage that produced the last command), ``switches`` (number of stage
     changes since the last reset), ``stages`` and ``costs`` (per call, since the last reset).

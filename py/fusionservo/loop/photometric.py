@@ -185,6 +185,13 @@ class PhotometricServo:
         e = self.error(current, desired)
         return float(e @ e / e.size)
 
+    def contrast(self, desired: np.ndarray) -> float:
+        """``2·var(I*)`` over the used pixels: the expected :meth:`cost` between two unrelated
+        images with the desired image's statistics, the cost's natural scale on a given scene."""
+        check_rgb(desired, "desired image")
+        s_star, _ = self._desired_terms(desired)
+        return float(2 * np.var(s_star))
+
     def __call__(self, current: np.ndarray, desired: np.ndarray) -> np.ndarray:
         e = self.error(current, desired)
         _, gain = self._desired_terms(desired)
