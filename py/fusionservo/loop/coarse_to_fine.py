@@ -41,8 +41,10 @@ class CoarseToFine:
     converging run the cost only decreased. ``tau_in = 1500`` sits at 0.6× the edge of that basin;
     ``tau_out = 3000``, the edge itself, gives up on the fine stage only once it has left the
     basin, and the 2× gap keeps the stage from chattering. The cost scales with the texture's
-    contrast (2·var(I*) = 7441 on coffee): for another scene scale both thresholds by its
-    ``2·var(I*)`` (:meth:`PhotometricServo.contrast`) / 7441, or measure them again.
+    contrast (2·var(I*) = 7441 on coffee, 9250 on astronaut): for another scene scale both
+    thresholds by its ``2·var(I*)`` (:meth:`PhotometricServo.contrast`) / 7441, or measure them
+    again. In those relative units coffee's basin edge is ≈ 0.34 and astronaut's ≈ 0.42 (4 of 4
+    starts below, 2 of 4 in 0.5–0.6, 20 dataset and σ×2 starts), so τ_in = 0.20 holds on both.
 
     Attributes: ``stage`` (the stage that produced the last command), ``switches`` (number of stage
     changes since the last reset), ``stages`` and ``costs`` (per call, since the last reset).
