@@ -1,16 +1,14 @@
 //! The config file of `fusionservo-loop` (see the crate docs for the format) and what it builds:
 //! the loop settings, one robot per start pose and one controller per episode.
 
-use fusionservo_core::ibvs::Interaction;
 use fusionservo_core::se3::pose_to_matrix;
 use fusionservo_core::{Mat4, Vec6};
-use fusionservo_sim::controller::{Controller, IbvsController, PoseController, PoseLaw, IBVS_SIDE};
-use fusionservo_sim::robot::{FreeCamera, Robot, Ur5Arm, Ur5Config};
+use fusionservo_sim::controller::{self, Controller, IBVS_SIDE, ORACLES};
+use fusionservo_sim::robot::{Robot, RobotKind, Ur5Config};
 use fusionservo_sim::servo_loop::LoopConfig;
-use fusionservo_vision::warp::PlanarScene;
+use fusionservo_vision::planar_scene::PlanarScene;
 use serde::{Deserialize, Serialize};
 use std::path::{Component, Path, PathBuf};
-
 
 /// A world-frame camera pose `(x, y, z, φ, θ, ψ)`, m and rad.
 pub type Pose = [f64; 6];
@@ -19,12 +17,8 @@ pub type Pose = [f64; 6];
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "String")]
 pub enum ControllerKind {
-    /// Position-based visual servoing.
-    Pbvs,
-    /// The dataset's label law.
-    Label,
-    /// IBVS on the corners of a virtual square on the plane.
-    Ibvs,
+    /// One of `fusionservo_sim::controller::ORACLES`, built by `controller::by_name`.
+    Oracle(String),
     /// An exported policy (`.onnx` or TorchScript `.pt`), loaded by `fusionservo.policy`.
     Policy(PathBuf),
 }
@@ -33,9 +27,7 @@ impl ControllerKind {
     /// The name used in logs and the summary: the oracle's name or the policy's path.
     pub fn name(&self) -> String {
         match self {
-            ControllerKind::Pbvs => "pbvs".into(),
-            ControllerKind::Label => "label".into(),
-            ControllerKind::Ibvs => "ibvs".into(),
+            ControllerKind::Oracle(name) => name.clone(),
             ControllerKind::Policy(path) => path.to_string_lossy().into_owned(),
         }
     }
@@ -57,13 +49,14 @@ impl TryFrom<String> for ControllerKind {
     type Error = String;
 
     fn try_from(s: String) -> Result<Self, String> {
-        match s.as_str() {
-            "pbvs" => Ok(ControllerKind::Pbvs),
-            "label" => Ok(ControllerKind::Label),
-            "ibvs" => Ok(ControllerKind::Ibvs),
-            _ if s.ends_with(".onnx") || s.ends_with(".pt") => Ok(ControllerKind::Policy(PathBuf::from(s))),
-            _ => Err(format!("controller is \"{s}\"; expected \"pbvs\", \"label\", \"ibvs\" or a .onnx / .pt policy file")),
+        if ORACLES.contains(&s.as_str()) {
+            return Ok(ControllerKind::Oracle(s));
         }
+        if s.ends_with(".onnx") || s.ends_with(".pt") {
+            return Ok(ControllerKind::Policy(PathBuf::from(s)));
+        }
+        let oracles: Vec<String> = ORACLES.iter().map(|o| format!("\"{o}\"")).collect();
+        Err(format!("controller is \"{s}\"; expected {} or a .onnx / .pt policy file", oracles.join(", ")))
     }
 }
 
@@ -71,17 +64,6 @@ impl From<ControllerKind> for String {
     fn from(c: ControllerKind) -> String {
         c.name()
     }
-}
-
-/// What carries the camera.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum RobotKind {
-    /// A kinematic UR5 with the default set-up of `fusionservo-sim`.
-    #[default]
-    Ur5,
-    /// A ViSP-style free-flying camera.
-    Free,
 }
 
 /// One run of `fusionservo-loop`: every field as documented in `--help`.
@@ -177,22 +159,19 @@ impl Config {
         LoopConfig { dt: self.dt, max_steps: self.max_steps, ..LoopConfig::default() }
     }
 
-    /// The robot of one episode, with its camera at `start` (world frame).
+    /// The robot of one episode, with its camera at `start` (world frame); a UR5 has the
+    /// default set-up of `fusionservo-sim`.
     pub fn robot(&self, start: &Mat4) -> Result<Box<dyn Robot>, String> {
-        Ok(match self.robot {
-            RobotKind::Free => Box::new(FreeCamera::new(*start)),
-            RobotKind::Ur5 => Box::new(Ur5Arm::at_camera_pose(start, Ur5Config::default())?),
-        })
+        self.robot.build(start, &Ur5Config::default())
     }
 
-    /// A fresh oracle for one episode in `scene`; `None` for a policy, which runs in Python.
-    pub fn oracle(&self, scene: &PlanarScene) -> Option<Box<dyn Controller + Send>> {
-        Some(match self.controller {
-            ControllerKind::Pbvs => Box::new(PoseController::new(PoseLaw::Pbvs, self.lambda)),
-            ControllerKind::Label => Box::new(PoseController::new(PoseLaw::Label, self.lambda)),
-            ControllerKind::Ibvs => Box::new(IbvsController::on_scene(scene, IBVS_SIDE, self.lambda, Interaction::Current)),
-            ControllerKind::Policy(_) => return None,
-        })
+    /// A fresh oracle for one episode in `scene` (IBVS: the default square, interaction at the
+    /// current points); `None` for a policy, which runs in Python.
+    pub fn oracle(&self, scene: &PlanarScene) -> Option<Result<Box<dyn Controller + Send>, String>> {
+        match &self.controller {
+            ControllerKind::Oracle(name) => Some(controller::by_name(name, self.lambda, scene, IBVS_SIDE, "current")),
+            ControllerKind::Policy(_) => None,
+        }
     }
 }
 
@@ -214,6 +193,8 @@ mod tests {
         let c = parse(r#"{"dataset": "d", "controller": "ibvs", "starts": [[0, 0, 1, 3, 0, 0]], "out": "o"}"#).unwrap();
         assert_eq!((c.lambda, c.robot, c.desired, c.mcap, c.image_every), (0.25, RobotKind::Ur5, None, true, 1));
         assert_eq!((c.dt, c.max_steps), (0.04, 1000));
+        let printed = parse(r#"{"dataset": "d", "controller": "label-printed", "starts": [[0, 0, 1, 3, 0, 0]], "out": "o"}"#);
+        assert_eq!(printed.unwrap().controller, ControllerKind::Oracle("label-printed".into()));
     }
 
     #[test]

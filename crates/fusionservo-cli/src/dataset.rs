@@ -3,7 +3,7 @@
 
 use crate::config::{pose_matrix, Pose};
 use fusionservo_core::{Mat3, Vec3};
-use fusionservo_vision::warp::PlanarScene;
+use fusionservo_vision::planar_scene::PlanarScene;
 use serde::Deserialize;
 use std::fs::File;
 use std::io::BufReader;

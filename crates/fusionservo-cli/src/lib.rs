@@ -15,12 +15,12 @@ pub mod policy;
 
 use config::{pose_matrix, Config, ControllerKind, Pose};
 use fusionservo_core::Mat4;
+use fusionservo_sim::aggregate::Aggregate;
 use fusionservo_sim::controller::{Controller, Observation};
 use fusionservo_sim::episode::{EpisodeMetrics, StopReason};
-use fusionservo_sim::mcap_log::{EpisodeMeta, McapEpisodeWriter};
 use fusionservo_sim::robot::Robot;
-use fusionservo_sim::servo_loop::{run_episode, Episode};
-use fusionservo_vision::warp::PlanarScene;
+use fusionservo_sim::servo_loop::{run_logged_episode, McapLog};
+use fusionservo_vision::planar_scene::PlanarScene;
 use policy::Policy;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -44,7 +44,7 @@ pub struct Summary {
     pub scenario: String,
     /// One row per start pose, in the config's order.
     pub episodes: Vec<EpisodeRow>,
-    /// Success rates over the episodes.
+    /// Success rates, median errors, steps and stop reasons over the episodes.
     pub aggregate: Aggregate,
 }
 
@@ -86,37 +86,6 @@ impl fmt::Display for EpisodeRow {
             write!(f, " ({})", self.stop_detail)?;
         }
         Ok(())
-    }
-}
-
-/// Success rates of a run (success: final error < 1 cm and < 1°; strict: < 1 mm and < 0.1°).
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Aggregate {
-    /// Number of episodes.
-    pub episodes: usize,
-    /// Fraction of successful episodes.
-    pub success_rate: f64,
-    /// Fraction of strictly successful episodes.
-    pub strict_success_rate: f64,
-}
-
-impl Aggregate {
-    /// The rates over `rows` (0 when there are none).
-    fn of(rows: &[EpisodeRow]) -> Aggregate {
-        let rate = |ok: fn(&EpisodeMetrics) -> bool| {
-            rows.iter().filter(|r| ok(&r.metrics)).count() as f64 / rows.len().max(1) as f64
-        };
-        Aggregate { episodes: rows.len(), success_rate: rate(|m| m.success), strict_success_rate: rate(|m| m.strict_success) }
-    }
-}
-
-impl fmt::Display for Aggregate {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(
-            f,
-            "{} episodes success_rate={:.3} strict_success_rate={:.3}",
-            self.episodes, self.success_rate, self.strict_success_rate
-        )
     }
 }
 
@@ -170,7 +139,8 @@ pub fn run(config_path: &Path) -> Result<Summary, String> {
     let scenario = config_path.file_stem().map_or_else(String::new, |s| s.to_string_lossy().into_owned());
     let row = |index: usize, robot: &mut dyn Robot, controller: &mut dyn Controller| {
         let mcap = config.mcap.then(|| mcap_dir.join(format!("{}_{index:03}.mcap", config.controller.file_name())));
-        let episode = run_one(&config, scene, robot, controller, &desired, mcap.as_deref(), &scenario)
+        let log = mcap.as_deref().map(|path| McapLog { path, scenario: &scenario, image_every: config.image_every });
+        let (episode, _) = run_logged_episode(scene, robot, controller, &desired, &config.loop_config(), log)
             .map_err(|e| format!("episode {index} (starts[{index}]): {e}"))?;
         Ok(EpisodeRow {
             index,
@@ -189,13 +159,14 @@ pub fn run(config_path: &Path) -> Result<Summary, String> {
             .into_par_iter()
             .enumerate()
             .map(|(index, mut robot)| {
-                let mut oracle = config.oracle(scene).expect("not a policy");
+                let mut oracle = config.oracle(scene).ok_or("a policy runs in Python, not as an oracle")??;
                 row(index, robot.as_mut(), oracle.as_mut())
             })
             .collect::<Result<Vec<_>, String>>()?,
     };
 
-    let summary = Summary { aggregate: Aggregate::of(&episodes), config, scenario, episodes };
+    let metrics: Vec<EpisodeMetrics> = episodes.iter().map(|e| e.metrics.clone()).collect();
+    let summary = Summary { aggregate: Aggregate::of(&metrics)?, config, scenario, episodes };
     write_json(&summary.config.out.join(SUMMARY), &summary)?;
     Ok(summary)
 }
@@ -205,27 +176,6 @@ fn check_view(scene: &PlanarScene, pose: &Mat4, what: &str) -> Result<Vec<u8>, S
     let mut view = vec![0u8; scene.view_len()];
     scene.render(pose, &mut view).map_err(|e| format!("{what}: {e}; expected a camera that sees the dataset's plane"))?;
     Ok(view)
-}
-
-/// One episode, logged to `mcap` when given.
-fn run_one(
-    config: &Config,
-    scene: &PlanarScene,
-    robot: &mut dyn Robot,
-    controller: &mut dyn Controller,
-    desired: &Mat4,
-    mcap: Option<&Path>,
-    scenario: &str,
-) -> Result<Episode, String> {
-    let loop_config = config.loop_config();
-    let Some(path) = mcap else {
-        return run_episode(scene, robot, controller, desired, &loop_config, None);
-    };
-    let meta = EpisodeMeta { image_every: config.image_every, ..EpisodeMeta::new(controller.name(), scenario, *desired, config.dt) };
-    let mut writer = McapEpisodeWriter::create(path, &meta)?;
-    let episode = run_episode(scene, robot, controller, desired, &loop_config, Some(&mut writer))?;
-    writer.finish(&episode.metrics)?;
-    Ok(episode)
 }
 
 /// Writes `value` as pretty JSON to `path` through a temporary file, so a reader never sees half a file.

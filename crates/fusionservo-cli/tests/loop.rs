@@ -88,6 +88,7 @@ fn pbvs_converges_on(robot: &str) {
     let written: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("out").join(SUMMARY)).unwrap()).unwrap();
     assert_eq!(written["aggregate"]["episodes"], 2);
+    assert_eq!(written["aggregate"]["stop_reasons"], serde_json::json!({"converged": 2}));
     assert_eq!(written["episodes"][1]["stop_reason"], "converged");
     assert_eq!(written["episodes"][1]["controller"], "pbvs");
     assert_eq!(written["config"]["desired"], serde_json::json!([0.0, 0.0, 0.746, PI, 0.0, 0.0]));
@@ -135,7 +136,7 @@ fn bad_controller_lists_the_controllers() {
         "bad_controller",
         serde_json::json!({"dataset": "data", "controller": "pid", "starts": starts(), "out": "out"}),
     );
-    assert!(err.contains(r#"controller is "pid"; expected "pbvs", "label", "ibvs" or a .onnx / .pt policy file"#), "{err}");
+    assert!(err.contains(r#"controller is "pid"; expected "pbvs", "label", "label-printed", "ibvs" or a .onnx / .pt policy file"#), "{err}");
 }
 
 #[test]

@@ -28,7 +28,7 @@ pub fn plane_homography(k: &Mat3, c2_t_c1: &Mat4, n: &Vec3, d: f64) -> Result<Ma
 pub fn plane_in_camera(w_t_c: &Mat4, n_w: &Vec3, d_w: f64) -> Result<(Vec3, f64), GeometryError> {
     let n = rotation(w_t_c).transpose() * n_w;
     let d = d_w - n_w.dot(&translation(w_t_c));
-    if !(d.abs() > 1e-12) {
+    if d.is_nan() || d.abs() <= 1e-12 {
         return Err(GeometryError::InvalidArgument(format!(
             "camera centre lies on the scene plane (distance {d}); it must be off the plane"
         )));

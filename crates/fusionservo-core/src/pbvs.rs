@@ -20,7 +20,8 @@ mod tests {
 
     /// Largest distance of the camera centre from the start–goal segment, and the final errors.
     fn run(law: fn(&Mat4, &Mat4, f64) -> Vec6) -> (f64, f64, f64) {
-        let desired = pose_to_matrix(&Vec6::new(0.0, 0.0, 0.75, 3.14, 0.0, 0.3));
+        // Looking down, 1.6 mrad off the θ = π rotation that has no unique θu axis.
+        let desired = pose_to_matrix(&Vec6::new(0.0, 0.0, 0.75, std::f64::consts::PI - 1.6e-3, 0.0, 0.3));
         let mut t = pose_to_matrix(&Vec6::new(0.1, -0.05, 0.6, 2.9, 0.2, -0.4));
         let goal = translation(&desired);
         let dir = (translation(&t) - goal).normalize();

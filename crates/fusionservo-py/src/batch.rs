@@ -11,14 +11,15 @@ pub const PARALLEL_MIN_ROWS: usize = 2048;
 
 /// A C-contiguous N×K float64 array, borrowed from Python.
 pub struct Rows<'a> {
-    pub data: &'a [f64],
-    pub width: usize,
+    data: &'a [f64],
+    width: usize,
+    rows: usize,
 }
 
 impl<'a> Rows<'a> {
     /// Borrows `array`, checking that it is C-contiguous with `widths` columns (one of them).
     pub fn new(array: &'a PyReadonlyArray2<'_, f64>, name: &str, widths: &[usize]) -> PyResult<Self> {
-        let width = array.shape()[1];
+        let [rows, width] = [array.shape()[0], array.shape()[1]];
         if !widths.contains(&width) {
             return Err(PyValueError::new_err(format!(
                 "{name} must have {widths:?} columns after flattening, got {width}"
@@ -27,12 +28,12 @@ impl<'a> Rows<'a> {
         let data = array
             .as_slice()
             .map_err(|_| PyValueError::new_err(format!("{name} must be C-contiguous float64")))?;
-        Ok(Rows { data, width })
+        Ok(Rows { data, width, rows })
     }
 
     /// Number of rows.
     pub fn len(&self) -> usize {
-        self.data.len() / self.width.max(1)
+        self.rows
     }
 
     /// Row `i` (rows of a batch of one are broadcast).

@@ -3,6 +3,7 @@
 //! The user API, with docstrings and input validation, is the Python package `fusionservo`.
 
 mod batch;
+mod convert;
 mod geometry;
 mod scene;
 mod sim;
@@ -12,6 +13,7 @@ use pyo3::prelude::*;
 
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<scene::Scene>()?;
     geometry::register(m)?;
     vision::register(m)?;
     sim::register(m)?;

@@ -59,21 +59,16 @@ pub struct CollisionConfig {
     /// behind the camera origin, `z ∈ [−2·hz, 0]`. Default `(0.045, 0.02, 0.025)`: a
     /// ZED-Mini-sized body that fills the 0.05 m between the flange and the default camera.
     pub camera_half_extents: Vec3,
-    /// `flangeTcamera`, where the camera box rides. Default: 0.05 m along the flange z axis.
-    pub hand_eye: Mat4,
     /// Safety margin (m): parts closer than this count as colliding. Default 0.01.
     pub margin: f64,
 }
 
 impl Default for CollisionConfig {
     fn default() -> Self {
-        let mut hand_eye = Mat4::identity();
-        hand_eye[(2, 3)] = 0.05;
         Self {
             link_radii: [0.06, 0.06, 0.05, 0.045, 0.045, 0.045],
             table_height: 0.0,
             camera_half_extents: Vec3::new(0.045, 0.02, 0.025),
-            hand_eye,
             margin: 0.01,
         }
     }
@@ -81,7 +76,7 @@ impl Default for CollisionConfig {
 
 impl CollisionConfig {
     /// Checks that every length is finite and positive (the margin and table height may be 0 or,
-    /// for the table, negative) and that the hand-eye transform is rigid.
+    /// for the table, negative).
     pub fn validate(&self) -> Result<(), String> {
         if let Some(r) = self.link_radii.iter().find(|r| !(r.is_finite() && **r > 0.0)) {
             return Err(format!("collision link radii must be finite and > 0, got {r}"));
@@ -98,7 +93,7 @@ impl CollisionConfig {
         if !(self.margin.is_finite() && self.margin >= 0.0) {
             return Err(format!("collision margin must be finite and ≥ 0, got {}", self.margin));
         }
-        check_rigid(&self.hand_eye).map_err(|e| format!("collision hand-eye transform: {e}"))
+        Ok(())
     }
 }
 
@@ -149,14 +144,16 @@ impl std::fmt::Debug for CollisionWorld {
 }
 
 impl CollisionWorld {
-    /// Builds the world of `config` (see [`CollisionConfig::validate`] for what is refused).
-    pub fn new(config: &CollisionConfig) -> Result<Self, String> {
-        Self::with_collision_types(config, ActiveCollisionTypes::all())
+    /// Builds the world of `config` with the camera box on the flange at `hand_eye`
+    /// (`flangeTcamera`, rigid); see [`CollisionConfig::validate`] for what else is refused.
+    pub fn new(config: &CollisionConfig, hand_eye: &Mat4) -> Result<Self, String> {
+        Self::with_collision_types(config, hand_eye, ActiveCollisionTypes::all())
     }
 
     /// Builds the world with the given active collision types on every collider.
-    fn with_collision_types(config: &CollisionConfig, types: ActiveCollisionTypes) -> Result<Self, String> {
+    fn with_collision_types(config: &CollisionConfig, hand_eye: &Mat4, types: ActiveCollisionTypes) -> Result<Self, String> {
         config.validate()?;
+        check_rigid(hand_eye).map_err(|e| format!("hand-eye transform of the camera box: {e}"))?;
         let mut bodies = RigidBodySet::new();
         let mut colliders = ColliderSet::new();
         let collider = |shape: SharedShape, part: usize, pose: Pose| {
@@ -188,7 +185,7 @@ impl CollisionWorld {
         box_centre[(2, 3)] = -h.z;
         let camera_box = SharedShape::cuboid(h.x as Real, h.y as Real, h.z as Real);
         colliders.insert_with_parent(
-            collider(camera_box, CAMERA, to_pose(&(config.hand_eye * box_centre))),
+            collider(camera_box, CAMERA, to_pose(&(hand_eye * box_centre))),
             links[5],
             &mut bodies,
         );
@@ -275,6 +272,7 @@ impl CollisionWorld {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::robot::default_hand_eye;
     use proptest::prelude::*;
     use std::f64::consts::{FRAC_PI_2, PI};
 
@@ -285,7 +283,7 @@ mod tests {
     const FOLDED: [f64; 6] = [0.0, -FRAC_PI_2, 3.0, FRAC_PI_2, 0.0, 0.0];
 
     fn world() -> CollisionWorld {
-        CollisionWorld::new(&CollisionConfig::default()).unwrap()
+        CollisionWorld::new(&CollisionConfig::default(), &default_hand_eye()).unwrap()
     }
 
     #[test]
@@ -311,7 +309,7 @@ mod tests {
     fn default_collision_types_miss_the_kinematic_fixed_table_contact() {
         // The trap the module avoids: with rapier's defaults the wrist passes through the table.
         let config = CollisionConfig::default();
-        let mut w = CollisionWorld::with_collision_types(&config, ActiveCollisionTypes::default()).unwrap();
+        let mut w = CollisionWorld::with_collision_types(&config, &default_hand_eye(), ActiveCollisionTypes::default()).unwrap();
         assert_eq!(w.check(&WRIST_IN_TABLE), None);
     }
 
@@ -327,17 +325,17 @@ mod tests {
     #[test]
     fn lowering_the_table_clears_it() {
         let config = CollisionConfig { table_height: -1.0, ..CollisionConfig::default() };
-        let mut w = CollisionWorld::new(&config).unwrap();
+        let mut w = CollisionWorld::new(&config, &default_hand_eye()).unwrap();
         assert!(w.check(&WRIST_IN_TABLE).is_none_or(|m| !m.contains("table")));
     }
 
     #[test]
     fn bad_config_and_non_finite_joints_are_refused() {
         let config = CollisionConfig { margin: -0.1, ..CollisionConfig::default() };
-        assert!(CollisionWorld::new(&config).unwrap_err().contains("margin"));
+        assert!(CollisionWorld::new(&config, &default_hand_eye()).unwrap_err().contains("margin"));
         let link_radii = [0.06, 0.0, 0.05, 0.045, 0.045, 0.045];
         let config = CollisionConfig { link_radii, ..CollisionConfig::default() };
-        assert!(CollisionWorld::new(&config).unwrap_err().contains("radii"));
+        assert!(CollisionWorld::new(&config, &default_hand_eye()).unwrap_err().contains("radii"));
         assert!(world().check(&[f64::NAN; 6]).unwrap().contains("non-finite"));
     }
 

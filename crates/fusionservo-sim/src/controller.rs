@@ -4,8 +4,8 @@
 
 use fusionservo_core::ibvs::{ibvs_velocity, Interaction};
 use fusionservo_core::se3::{inverse, rotation, translation};
-use fusionservo_core::{label_law, pbvs, Mat3, Mat4, Vec3, Vec6};
-use fusionservo_vision::warp::PlanarScene;
+use fusionservo_core::{label_law, pbvs, GeometryError, Mat3, Mat4, Vec3, Vec6};
+use fusionservo_vision::planar_scene::PlanarScene;
 
 /// Side of the virtual IBVS square, m (ViSP's `tutorial-ibvs-4pts` uses 0.2 m).
 pub const IBVS_SIDE: f64 = 0.2;
@@ -18,6 +18,38 @@ pub fn optical_axis_on_plane(scene: &PlanarScene) -> Vec3 {
     let axis = Vec3::new(r[(0, 2)], r[(1, 2)], r[(2, 2)]);
     let n = scene.normal_world();
     origin + axis * ((scene.distance_world() - n.dot(&origin)) / n.dot(&axis))
+}
+
+/// The oracles [`by_name`] builds, by name.
+pub const ORACLES: [&str; 4] = ["pbvs", "label", "label-printed", "ibvs"];
+
+/// A fresh oracle by name (one of [`ORACLES`]) with gain `lambda`; `ibvs` servoes the corners of a
+/// square of side `ibvs_side` m on the scene plane ([`IbvsController::on_scene`]) with the
+/// interaction matrix `interaction` (`current`, `desired` or `mean`), which the other laws ignore.
+pub fn by_name(
+    name: &str,
+    lambda: f64,
+    scene: &PlanarScene,
+    ibvs_side: f64,
+    interaction: &str,
+) -> Result<Box<dyn Controller + Send>, String> {
+    if !(lambda.is_finite() && lambda > 0.0) {
+        return Err(format!("controller gain lambda is {lambda}; expected a finite gain > 0"));
+    }
+    let pose = |law| -> Result<Box<dyn Controller + Send>, String> { Ok(Box::new(PoseController::new(law, lambda))) };
+    match name {
+        "pbvs" => pose(PoseLaw::Pbvs),
+        "label" => pose(PoseLaw::Label),
+        "label-printed" => pose(PoseLaw::LabelPrinted),
+        "ibvs" => {
+            if !(ibvs_side.is_finite() && ibvs_side > 0.0) {
+                return Err(format!("ibvs_side is {ibvs_side}; expected a finite square side > 0 m"));
+            }
+            let kind: Interaction = interaction.parse().map_err(|e: GeometryError| e.to_string())?;
+            Ok(Box::new(IbvsController::on_scene(scene, ibvs_side, lambda, kind)))
+        }
+        other => Err(format!("controller is '{other}'; expected one of {ORACLES:?}")),
+    }
 }
 
 /// Everything a controller may look at in one step.
@@ -55,6 +87,8 @@ pub enum PoseLaw {
     Pbvs,
     /// The project's label law (seed 000 Alg. 3 with the sign correction): the dataset's labels.
     Label,
+    /// Seed 000 Alg. 3 exactly as printed, which drives the camera away (`shared/CONVENTIONS.md`).
+    LabelPrinted,
 }
 
 /// An oracle controller on ground-truth poses.
@@ -75,6 +109,7 @@ impl Controller for PoseController {
         match self.law {
             PoseLaw::Pbvs => "pbvs".into(),
             PoseLaw::Label => "label".into(),
+            PoseLaw::LabelPrinted => "label-printed".into(),
         }
     }
 
@@ -82,6 +117,7 @@ impl Controller for PoseController {
         Ok(match self.law {
             PoseLaw::Pbvs => pbvs::pbvs_velocity(obs.camera_pose, obs.desired_pose, self.lambda),
             PoseLaw::Label => label_law::label_velocity(obs.camera_pose, obs.desired_pose, self.lambda),
+            PoseLaw::LabelPrinted => label_law::label_velocity_printed(obs.camera_pose, obs.desired_pose, self.lambda),
         })
     }
 }
@@ -199,5 +235,25 @@ mod tests {
         let k = Mat3::identity();
         let mut c = IbvsController::square(Vec3::zeros(), Vec3::z(), 0.2, 1.0, Interaction::Current);
         assert!(c.command(&observe(&looking_up, &looking_up, &k)).unwrap_err().contains("behind the camera"));
+    }
+
+    #[test]
+    fn by_name_builds_every_oracle_and_explains_bad_input() {
+        let k = Mat3::new(40.0, 0.0, 3.5, 0.0, 40.0, 2.5, 0.0, 0.0, 1.0);
+        let reference = pose_to_matrix(&Vec6::new(0.0, 0.0, 0.75, std::f64::consts::PI, 0.0, 0.0));
+        let scene = PlanarScene::new(vec![0; 8 * 6 * 3], 8, 6, k, reference, Vec3::z(), 0.0, [0; 3]).unwrap();
+        let start = pose_to_matrix(&Vec6::new(0.02, -0.01, 0.7, 3.1, 0.05, 0.1));
+        let mut twists = Vec::new();
+        for name in ORACLES {
+            let mut c = by_name(name, 0.5, &scene, IBVS_SIDE, "current").unwrap();
+            assert_eq!(c.name(), name);
+            twists.push(c.command(&observe(&start, &reference, &k)).unwrap());
+        }
+        // The printed label law is the project's with both signs flipped (CONVENTIONS).
+        assert_eq!(twists[2], -twists[1]);
+        assert!(by_name("pid", 0.5, &scene, IBVS_SIDE, "current").map(|c| c.name()).unwrap_err().contains("expected one of"));
+        assert!(by_name("pbvs", -1.0, &scene, IBVS_SIDE, "current").map(|c| c.name()).unwrap_err().contains("lambda is -1"));
+        assert!(by_name("ibvs", 0.5, &scene, 0.0, "current").map(|c| c.name()).unwrap_err().contains("ibvs_side"));
+        assert!(by_name("ibvs", 0.5, &scene, IBVS_SIDE, "both").map(|c| c.name()).unwrap_err().contains("interaction"));
     }
 }

@@ -2,10 +2,10 @@
 //! 000 §4.3 (pixel MSE, eq. 7) plus final pose errors, settling steps and velocity smoothness.
 
 use fusionservo_core::{Mat4, Vec6};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Why an episode ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StopReason {
     /// Twist norm and pixel error fell below their thresholds.
@@ -22,6 +22,8 @@ pub enum StopReason {
     InvalidCommand,
     /// The camera no longer sees the scene plane.
     LostView,
+    /// The translation error grew past `LoopConfig::diverge_factor` times its initial value.
+    Diverged,
 }
 
 impl StopReason {
@@ -35,6 +37,7 @@ impl StopReason {
             StopReason::Singularity => "singularity",
             StopReason::InvalidCommand => "invalid_command",
             StopReason::LostView => "lost_view",
+            StopReason::Diverged => "diverged",
         }
     }
 }
@@ -71,7 +74,7 @@ pub trait StepSink {
 }
 
 /// Per-episode metrics.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeMetrics {
     /// Why the episode ended.
     pub stop_reason: StopReason,

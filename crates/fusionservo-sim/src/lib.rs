@@ -3,6 +3,7 @@
 //! the camera twist every step, and each episode is measured and logged (MCAP, Foxglove schemas).
 //! Plain Rust; the Python bindings live in `fusionservo-py`.
 
+pub mod aggregate;
 pub mod collision;
 pub mod controller;
 pub mod episode;

@@ -5,6 +5,7 @@ use crate::collision::{CollisionConfig, CollisionWorld};
 use crate::ur5::{dls, ik_seeds, inverse_solutions, jacobian_of_frames, joint_frames, manipulability, IkOptions};
 use fusionservo_core::se3::{check_rigid, integrate_twist, inverse, rotation, translation};
 use fusionservo_core::{Mat4, Vec3, Vec6};
+use serde::{Deserialize, Serialize};
 use std::f64::consts::{PI, TAU};
 
 /// Why a robot refused a step; it did not move.
@@ -72,6 +73,47 @@ impl Robot for FreeCamera {
     }
 }
 
+/// What carries the camera, by name: `ur5` or `free`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RobotKind {
+    /// A kinematic UR5 ([`Ur5Arm`]), put at the start pose by inverse kinematics.
+    #[default]
+    Ur5,
+    /// A ViSP-style free-flying camera ([`FreeCamera`]).
+    Free,
+}
+
+impl std::str::FromStr for RobotKind {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "ur5" => Ok(RobotKind::Ur5),
+            "free" => Ok(RobotKind::Free),
+            other => Err(format!("robot is '{other}'; expected 'ur5' or 'free'")),
+        }
+    }
+}
+
+impl RobotKind {
+    /// A robot of this kind with its camera at `start` (world frame); a UR5 uses `ur5`.
+    pub fn build(self, start: &Mat4, ur5: &Ur5Config) -> Result<Box<dyn Robot>, String> {
+        Ok(match self {
+            RobotKind::Free => {
+                check_rigid(start).map_err(|e| format!("camera pose: {e}"))?;
+                Box::new(FreeCamera::new(*start))
+            }
+            RobotKind::Ur5 => Box::new(Ur5Arm::at_camera_pose(start, ur5.clone())?),
+        })
+    }
+}
+
+/// A robot by name (`ur5` or `free`, see [`RobotKind`]) with its camera at `start`.
+pub fn by_name(name: &str, start: &Mat4, ur5: &Ur5Config) -> Result<Box<dyn Robot>, String> {
+    name.parse::<RobotKind>()?.build(start, ur5)
+}
+
 /// Height of the UR5 base above the scene's plane (world z = 0) in the default set-up (m).
 ///
 /// A camera looking straight down from world z = 0.746 with the flange 0.05 m behind it is out of
@@ -81,6 +123,14 @@ impl Robot for FreeCamera {
 /// manipulability ≥ 0.01.
 pub const DEFAULT_BASE_HEIGHT: f64 = 0.5;
 
+/// The default `flangeTcamera`: camera axes = flange axes (the camera looks along the tool axis
+/// z), camera origin 0.05 m out along the flange z.
+pub fn default_hand_eye() -> Mat4 {
+    let mut hand_eye = Mat4::identity();
+    hand_eye[(2, 3)] = 0.05;
+    hand_eye
+}
+
 /// A UR5 carrying the camera: kinematics, limits and collision geometry.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Ur5Config {
@@ -88,8 +138,7 @@ pub struct Ur5Config {
     /// rotation, so the scene's reference camera (world (0, 0, 0.746), looking down) sits at seed
     /// 000's reference x, y (−0.46224, −0.45865) in the base frame, 0.246 m above the base.
     pub base: Mat4,
-    /// `flangeTcamera`. Default: camera axes = flange axes (the camera looks along the tool
-    /// axis z), camera origin 0.05 m out along the flange z. Must equal `collision.hand_eye`.
+    /// `flangeTcamera`, where the camera and its collision box ride. Default: [`default_hand_eye`].
     pub hand_eye: Mat4,
     /// Lower joint limits (rad). Default −2π (CONVENTIONS).
     pub joint_min: [f64; 6],
@@ -120,7 +169,7 @@ impl Default for Ur5Config {
         base[(2, 3)] = DEFAULT_BASE_HEIGHT;
         Self {
             base,
-            hand_eye: collision.hand_eye,
+            hand_eye: default_hand_eye(),
             joint_min: [-TAU; 6],
             joint_max: [TAU; 6],
             joint_speed_max: PI,
@@ -152,13 +201,7 @@ impl Ur5Config {
         if !(self.min_manipulability.is_finite() && self.min_manipulability >= 0.0) {
             return Err(format!("manipulability floor must be finite and ≥ 0, got {}", self.min_manipulability));
         }
-        self.collision.validate()?;
-        if (self.collision.hand_eye - self.hand_eye).amax() > 1e-12 {
-            return Err("collision.hand_eye must equal hand_eye: the camera box rides on the camera's \
-                        hand-eye transform"
-                .into());
-        }
-        Ok(())
+        self.collision.validate()
     }
 
     /// The first joint outside its limits, as a message.
@@ -201,7 +244,7 @@ impl Ur5Arm {
         config.validate()?;
         check_rigid(w_t_c).map_err(|e| format!("camera pose: {e}"))?;
         let target = inverse(&config.base) * w_t_c * inverse(&config.hand_eye);
-        let mut world = CollisionWorld::new(&config.collision)?;
+        let mut world = CollisionWorld::new(&config.collision, &config.hand_eye)?;
         let solutions = inverse_solutions(&target, &ik_seeds(), &IkOptions::default());
         let mut rejected = Vec::new();
         for q in &solutions {
@@ -243,7 +286,7 @@ impl Ur5Arm {
         if let Some(v) = config.limit_violation(&q) {
             return Err(format!("start configuration: {v}"));
         }
-        let world = CollisionWorld::new(&config.collision)?;
+        let world = CollisionWorld::new(&config.collision, &config.hand_eye)?;
         Ok(Self::assemble(config, q, world))
     }
 
@@ -344,8 +387,7 @@ mod tests {
     }
 
     fn bare_config() -> Ur5Config {
-        let collision = CollisionConfig { hand_eye: Mat4::identity(), ..CollisionConfig::default() };
-        Ur5Config { base: Mat4::identity(), hand_eye: Mat4::identity(), collision, ..Ur5Config::default() }
+        Ur5Config { base: Mat4::identity(), hand_eye: Mat4::identity(), ..Ur5Config::default() }
     }
 
     /// Deterministic uniform numbers in [−1, 1) (xorshift64).
@@ -421,12 +463,10 @@ mod tests {
         assert_eq!((arm.camera_pose(), arm.joints()), (before, Some(q)));
     }
 
-    #[test]
-    fn collision_stop_names_the_table_and_leaves_the_arm_in_place() {
-        // Base on the table, camera looking down 0.15 m above it, descending at 5 cm/s.
-        let (base, collision) = (Mat4::identity(), CollisionConfig::default());
-        let config = Ur5Config { base, collision, ..Ur5Config::default() };
-        let margin = config.collision.margin;
+    /// Descends a camera looking down 0.15 m above the table at 5 cm/s until the arm refuses a
+    /// step; returns the refusal and the camera height of the last accepted step.
+    fn descend_to_the_table(hand_eye: Mat4) -> (RobotStop, f64) {
+        let config = Ur5Config { base: Mat4::identity(), hand_eye, collision: CollisionConfig::default(), ..Ur5Config::default() };
         let low = from_parts(&rotation(&reference()), &Vec3::new(-0.45, -0.2, 0.15));
         let mut arm = Ur5Arm::at_camera_pose(&low, config).unwrap();
         let down = Vec6::new(0.0, 0.0, 0.05, 0.0, 0.0, 0.0);
@@ -437,10 +477,34 @@ mod tests {
                 Err(e) => break e,
             }
         };
+        assert_eq!((arm.camera_pose(), arm.joints()), (before, q), "a refused step leaves the arm in place");
+        (err, translation(&before).z)
+    }
+
+    #[test]
+    fn collision_stop_names_the_table_and_leaves_the_arm_in_place() {
+        let margin = CollisionConfig::default().margin;
+        let (err, z) = descend_to_the_table(default_hand_eye());
         assert!(matches!(err, RobotStop::Collision(ref m) if m.contains("the camera hits the table")), "{err:?}");
-        assert_eq!((arm.camera_pose(), arm.joints()), (before, q));
         // The camera box's front face is the camera origin: it stopped one 2 mm step above the margin.
-        let z = translation(&before).z;
+        assert!(z >= margin && z < margin + 0.0021, "stopped at {z} m");
+    }
+
+    #[test]
+    fn a_custom_hand_eye_carries_the_camera_and_its_collision_box() {
+        // Camera 0.12 m out along the flange z and turned 90° about it: the camera pose follows,
+        // and the camera box rides on it, so the descent still stops with the camera at the margin
+        // (a box left on the default 0.05 m mount would let the camera sink 7 cm into the table).
+        let mut hand_eye = from_parts(&so3::exp(&Vec3::new(0.0, 0.0, FRAC_PI_2)), &Vec3::zeros());
+        hand_eye[(2, 3)] = 0.12;
+        let arm = Ur5Arm::at_camera_pose(&reference(), Ur5Config { hand_eye, ..Ur5Config::default() }).unwrap();
+        let (dt, dr) = errors(&arm.camera_pose(), &reference());
+        assert!(dt < 1e-9 && dr < 1e-9, "{dt} m, {dr} rad");
+        let flange = Ur5Config::default().base * forward(&arm.q);
+        assert!((flange * hand_eye - arm.camera_pose()).amax() < 1e-12);
+        let margin = CollisionConfig::default().margin;
+        let (err, z) = descend_to_the_table(hand_eye);
+        assert!(matches!(err, RobotStop::Collision(ref m) if m.contains("the camera hits the table")), "{err:?}");
         assert!(z >= margin && z < margin + 0.0021, "stopped at {z} m");
     }
 
@@ -498,8 +562,10 @@ mod tests {
     fn bad_configs_are_explained() {
         let config = Ur5Config { joint_speed_max: 0.0, ..Ur5Config::default() };
         assert!(Ur5Arm::with_joints([0.0; 6], config).unwrap_err().contains("speed"));
-        let config = Ur5Config { hand_eye: Mat4::identity(), ..Ur5Config::default() };
-        assert!(Ur5Arm::with_joints([0.0; 6], config).unwrap_err().contains("collision.hand_eye"));
+        let mut sheared = default_hand_eye();
+        sheared[(0, 1)] = 0.2;
+        let config = Ur5Config { hand_eye: sheared, ..Ur5Config::default() };
+        assert!(Ur5Arm::with_joints([0.0; 6], config).unwrap_err().contains("UR5 hand-eye transform"));
         let err = Ur5Arm::with_joints([7.0, 0.0, 0.0, 0.0, 0.0, 0.0], Ur5Config::default()).unwrap_err();
         assert!(err.contains("joint 1"), "{err}");
     }

@@ -3,11 +3,13 @@
 
 use crate::controller::{Controller, Observation};
 use crate::episode::{metrics, pixel_mse, EpisodeMetrics, StepRecord, StepSink, StopReason};
+use crate::mcap_log::{EpisodeMeta, McapEpisodeWriter};
 use crate::robot::{Robot, RobotStop};
 use fusionservo_core::saturation::{saturate, DEFAULT_V_MAX, DEFAULT_W_MAX};
 use fusionservo_core::se3::{inverse, rotation, translation};
 use fusionservo_core::{so3, Mat4, Vec6};
-use fusionservo_vision::warp::PlanarScene;
+use fusionservo_vision::planar_scene::PlanarScene;
+use std::path::{Path, PathBuf};
 
 /// Loop parameters; defaults are ViSP's camera simulator's (40 ms, 1 m/s, π/2 rad/s).
 #[derive(Debug, Clone, PartialEq)]
@@ -27,6 +29,9 @@ pub struct LoopConfig {
     pub converge_pixel_mse: f64,
     /// A command with any |component| above this is out of range and never applied.
     pub max_command: f64,
+    /// Stop as `diverged` once the translation error exceeds this factor times its initial value
+    /// (floored at 1 nm, so a start on the goal does not stop at once); `None` never stops so.
+    pub diverge_factor: Option<f64>,
 }
 
 impl Default for LoopConfig {
@@ -39,6 +44,7 @@ impl Default for LoopConfig {
             converge_twist: 1e-5,
             converge_pixel_mse: 25.0,
             max_command: 100.0,
+            diverge_factor: None,
         }
     }
 }
@@ -57,6 +63,9 @@ impl LoopConfig {
         }
         if !(self.converge_twist >= 0.0 && self.converge_pixel_mse >= 0.0) {
             return Err("loop convergence thresholds must be ≥ 0".into());
+        }
+        if let Some(f) = self.diverge_factor.filter(|f| !(f.is_finite() && *f > 0.0)) {
+            return Err(format!("loop diverge_factor must be finite and > 0 (or None), got {f}"));
         }
         Ok(())
     }
@@ -124,6 +133,7 @@ pub fn run_episode(
     if let Some(s) = sink.as_deref_mut() {
         s.record(&records[0], &image, w, h)?;
     }
+    let initial_error = records[0].translation_error.max(1e-9);
     let (mut stop, mut detail) = (StopReason::MaxSteps, String::new());
     for step in 1..=config.max_steps {
         let pose = robot.camera_pose();
@@ -172,9 +182,14 @@ pub fn run_episode(
             s.record(&r, &image, w, h)?;
         }
         let converged = applied.norm() < config.converge_twist && r.pixel_mse < config.converge_pixel_mse;
+        let diverged = config.diverge_factor.is_some_and(|f| r.translation_error > f * initial_error);
         records.push(r);
         if converged {
             stop = StopReason::Converged;
+            break;
+        }
+        if diverged {
+            stop = StopReason::Diverged;
             break;
         }
     }
@@ -189,6 +204,40 @@ pub fn run_episode(
         final_image: image,
         initial_image,
     })
+}
+
+/// Where and how [`run_logged_episode`] writes an episode's MCAP log.
+#[derive(Debug, Clone, Copy)]
+pub struct McapLog<'a> {
+    /// The final path of the file.
+    pub path: &'a Path,
+    /// Scenario name recorded in the file.
+    pub scenario: &'a str,
+    /// Log the image every this many steps (step 0 always).
+    pub image_every: usize,
+}
+
+/// [`run_episode`], logged to an MCAP file (frames `world` and `camera`) when `log` is given;
+/// returns the episode and the log's final path.
+pub fn run_logged_episode(
+    scene: &PlanarScene,
+    robot: &mut dyn Robot,
+    controller: &mut dyn Controller,
+    desired_pose: &Mat4,
+    config: &LoopConfig,
+    log: Option<McapLog<'_>>,
+) -> Result<(Episode, Option<PathBuf>), String> {
+    let Some(log) = log else {
+        return Ok((run_episode(scene, robot, controller, desired_pose, config, None)?, None));
+    };
+    let meta = EpisodeMeta {
+        image_every: log.image_every,
+        ..EpisodeMeta::new(controller.name(), log.scenario, *desired_pose, config.dt)
+    };
+    let mut writer = McapEpisodeWriter::create(log.path, &meta)?;
+    let episode = run_episode(scene, robot, controller, desired_pose, config, Some(&mut writer))?;
+    let written = writer.finish(&episode.metrics)?;
+    Ok((episode, Some(written)))
 }
 
 #[cfg(test)]
@@ -264,5 +313,44 @@ mod tests {
         let mut c = PoseController::new(PoseLaw::Pbvs, 1.0);
         let cfg = LoopConfig { dt: 0.0, ..LoopConfig::default() };
         assert!(run_episode(&s, &mut robot, &mut c, &desired, &cfg, None).unwrap_err().contains("dt"));
+    }
+
+    #[test]
+    fn printed_label_law_stops_as_diverged_past_the_factor() {
+        let (s, desired) = scene();
+        let cfg = LoopConfig { diverge_factor: Some(1.5), ..LoopConfig::default() };
+        let mut robot = FreeCamera::new(start());
+        let mut c = PoseController::new(PoseLaw::LabelPrinted, 0.5);
+        let e = run_episode(&s, &mut robot, &mut c, &desired, &cfg, None).unwrap();
+        assert_eq!(e.stop_reason, StopReason::Diverged);
+        let (first, n) = (e.records[0].translation_error, e.records.len());
+        assert!(e.records[n - 1].translation_error > 1.5 * first);
+        assert!(e.records[..n - 1].iter().all(|r| r.translation_error <= 1.5 * first));
+        // Without a factor the same law runs until something else stops it.
+        let mut robot = FreeCamera::new(start());
+        let cfg = LoopConfig { max_steps: n + 5, ..LoopConfig::default() };
+        let e = run_episode(&s, &mut robot, &mut c, &desired, &cfg, None).unwrap();
+        assert_ne!(e.stop_reason, StopReason::Diverged);
+        assert!(e.records.len() > n);
+        let cfg = LoopConfig { diverge_factor: Some(0.0), ..LoopConfig::default() };
+        assert!(run_episode(&s, &mut robot, &mut c, &desired, &cfg, None).unwrap_err().contains("diverge_factor"));
+    }
+
+    #[test]
+    fn logged_episode_writes_its_mcap_file_and_returns_the_same_episode() {
+        let (s, desired) = scene();
+        let cfg = LoopConfig { max_steps: 20, ..LoopConfig::default() };
+        let path = std::env::temp_dir().join(format!("fusionservo-logged-{}.mcap", std::process::id()));
+        let run = |log| {
+            let mut robot = FreeCamera::new(start());
+            let mut c = PoseController::new(PoseLaw::Pbvs, 1.0);
+            run_logged_episode(&s, &mut robot, &mut c, &desired, &cfg, log).unwrap()
+        };
+        let (plain, none) = run(None);
+        let (logged, written) = run(Some(McapLog { path: &path, scenario: "unit", image_every: 5 }));
+        assert_eq!((none, written.as_deref()), (None, Some(path.as_path())));
+        assert_eq!(plain.records, logged.records);
+        assert!(std::fs::metadata(&path).unwrap().len() > 0);
+        std::fs::remove_file(&path).unwrap();
     }
 }

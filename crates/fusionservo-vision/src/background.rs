@@ -258,17 +258,4 @@ mod tests {
         assert_eq!(err(&[1, 2, 3], 0, 50), "k-means needs k ≥ 1 and max_iter ≥ 1, got k = 0, max_iter = 50");
         assert!(err(&[1, 2, 3], 3, 0).contains("max_iter = 0"));
     }
-
-    /// Timing on a 227×227 photograph-like image (gradient plus noise); run with
-    /// `cargo test --release -p fusionservo-vision -- --ignored --nocapture timing`.
-    #[test]
-    #[ignore]
-    fn timing_dominant_color_227() {
-        let mut rng = Pcg64Mcg::seed_from_u64(4);
-        let rgb: Vec<u8> =
-            (0..227 * 227 * 3).map(|i| ((i / 3 % 227 + i / 681) / 2 % 256) as u8 ^ (rng.next_u64() % 16) as u8).collect();
-        let t = std::time::Instant::now();
-        let colour = dominant_color(&rgb, DEFAULT_K, DEFAULT_SEED, DEFAULT_MAX_ITER).unwrap();
-        println!("dominant_color 227×227 ({} colours): {colour:?} in {:.2} ms", histogram(&rgb).len(), t.elapsed().as_secs_f64() * 1e3);
-    }
 }

@@ -4,6 +4,7 @@
 
 pub mod background;
 pub mod integral;
+pub mod planar_scene;
 pub mod point_map;
 pub mod surf;
 pub mod warp;

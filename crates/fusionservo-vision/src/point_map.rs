@@ -126,23 +126,15 @@ impl GaussianKernel {
     }
 }
 
-/// Seed 000 Alg. 1 in one call: builds the `f_s`/`f_sd` kernel once and renders `points`
-/// on a `width × height` map (see [`GaussianKernel::new`] and [`GaussianKernel::render`]).
-pub fn point_map(
-    points: &[(f32, f32)],
-    width: usize,
-    height: usize,
-    f_s: usize,
-    f_sd: f64,
-) -> Result<Vec<u8>, PointMapError> {
-    GaussianKernel::new(f_s, f_sd)?.render(points, width, height)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::surf::{detect, tests::textured_image, SurfParams};
     use proptest::prelude::*;
+
+    /// The map of `points` with a fresh `f_s`/`f_sd` kernel (seed 000 Alg. 1 steps 3–5).
+    fn point_map(points: &[(f32, f32)], width: usize, height: usize, f_s: usize, f_sd: f64) -> Result<Vec<u8>, PointMapError> {
+        GaussianKernel::new(f_s, f_sd)?.render(points, width, height)
+    }
 
     fn expected(dx: i64, dy: i64, std: f64) -> u8 {
         (255.0 * (-((dx * dx + dy * dy) as f64) / (2.0 * std * std)).exp()).round() as u8
@@ -238,28 +230,5 @@ mod tests {
             }
             prop_assert_eq!(map, want);
         }
-    }
-
-    /// Release-mode timing of the full SURF map of a 227×227 image:
-    /// `cargo test --release -p fusionservo-vision -- --ignored --nocapture surf_map_timing`.
-    #[test]
-    #[ignore = "timing report, run in release mode"]
-    fn surf_map_timing() {
-        let (w, h) = (227, 227);
-        let gray = textured_image(w, h, 42);
-        let params = SurfParams::default();
-        let side = default_kernel_side(w, h);
-        let mut times: Vec<f64> = (0..300)
-            .map(|_| {
-                let t = std::time::Instant::now();
-                let kps = detect(&gray, w, h, &params).unwrap();
-                let pts: Vec<(f32, f32)> = kps.iter().map(|k| (k.x, k.y)).collect();
-                std::hint::black_box(point_map(&pts, w, h, side, 5.0).unwrap());
-                t.elapsed().as_secs_f64() * 1e3
-            })
-            .collect();
-        times.sort_by(f64::total_cmp);
-        let n = detect(&gray, w, h, &params).unwrap().len();
-        println!("SURF map 227×227: {n} keypoints, f_s = {side}; median {:.3} ms, min {:.3} ms", times[150], times[0]);
     }
 }
