@@ -20,8 +20,8 @@ import torch
 import torchvision
 from torch.utils.data import DataLoader
 
-from fusionservo.dataset import generate, load
-from fusionservo.torch_data import PairDataset
+from fusionservo.data.dataset import generate, load
+from fusionservo.data.torch_data import PairDataset
 
 
 def loader_rate(data, workers: int, batch: int, samples: int) -> float:

@@ -28,13 +28,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from fusionservo.dataset import generate
-from fusionservo.export import export
+from fusionservo.data.dataset import generate
+from fusionservo.learn.export import export
 from fusionservo.maps import MapSpec, compute_maps, point_maps
 from fusionservo.policy import load_policy
-from fusionservo.scene import Scene
-from fusionservo.servo import LoopSettings, PolicyController, run_episodes, start_poses
-from fusionservo.train import load_run, train
+from fusionservo.data.scene import Scene
+from fusionservo.loop.servo import LoopSettings, PolicyController, run_episodes, start_poses
+from fusionservo.learn.run_folder import load_run
+from fusionservo.learn.train import train
 
 
 from _timing import median_ms

@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 from skimage.feature import hessian_matrix_det
 
-from fusionservo.dataset import generate, load
+from fusionservo.data.dataset import generate, load
 from fusionservo.maps import KINDS, MapSpec, compute_maps, point_maps
 from fusionservo.maps.points import to_gray
 

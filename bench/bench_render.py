@@ -21,9 +21,9 @@ import cv2
 import numpy as np
 
 from fusionservo import geometry as g
-from fusionservo.dataset import generate
-from fusionservo.sampler import PoseSampler
-from fusionservo.scene import Scene
+from fusionservo.data.dataset import generate
+from fusionservo.data.sampler import PoseSampler
+from fusionservo.data.scene import Scene
 
 
 from _timing import best

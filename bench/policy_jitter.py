@@ -22,9 +22,9 @@ import numpy as np
 from fusionservo.maps import point_maps, surf_keypoints
 from fusionservo.maps.points import to_gray
 from fusionservo.policy import load_policy
-from fusionservo.report import legend_labels
-from fusionservo.scene import Scene
-from fusionservo.servo import LoopSettings, PolicyController, run_episodes, start_poses
+from fusionservo.loop.report import legend_labels
+from fusionservo.data.scene import Scene
+from fusionservo.loop.servo import LoopSettings, PolicyController, run_episodes, start_poses
 
 
 def roughness(twists: np.ndarray) -> tuple[float, float]:

@@ -13,11 +13,11 @@ import torch
 from fusionservo import _core
 from fusionservo import geometry as g
 from fusionservo.cli import main
-from fusionservo.dataset import DatasetError, generate, load
-from fusionservo.pairs import split_pairs
-from fusionservo.sampler import PoseSampler
-from fusionservo.scene import BUILTIN_SCENES, Scene
-from fusionservo.torch_data import PairDataset
+from fusionservo.data.dataset import DatasetError, generate, load
+from fusionservo.data.pairs import split_pairs
+from fusionservo.data.sampler import PoseSampler
+from fusionservo.data.scene import BUILTIN_SCENES, Scene
+from fusionservo.data.torch_data import PairDataset
 
 
 @pytest.fixture(scope="module")
@@ -192,7 +192,7 @@ class TestDataset:
             return real(self, poses)
 
         monkeypatch.setattr(Scene, "render", flaky)
-        monkeypatch.setattr("fusionservo.dataset.RENDER_CHUNK", 4)
+        monkeypatch.setattr("fusionservo.data.dataset.RENDER_CHUNK", 4)
         with pytest.raises(KeyboardInterrupt):
             generate(tmp_path / "ds", scene, n=12, progress=False)
         assert list(tmp_path.iterdir()) == []

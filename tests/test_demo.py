@@ -10,7 +10,7 @@ import pytest
 from fusionservo import free_camera
 from fusionservo.cli import main
 from fusionservo.demo import label_law_check
-from fusionservo.scenarios import SEED000_ONLINE
+from fusionservo.loop.scenarios import SEED000_ONLINE
 
 
 def test_label_law_stage(tmp_path):

@@ -10,13 +10,15 @@ import onnxruntime as ort
 import pytest
 import torch
 
-from fusionservo.dataset import load
-from fusionservo.export import export, export_module, sidecar_path
+from fusionservo.data.dataset import load
+from fusionservo.learn.export import export, export_module
+from fusionservo.policy import sidecar_path
 from fusionservo.maps import MapSpec, compute_maps, load_maps
 from fusionservo.models import build
 from fusionservo.policy import load_policy
-from fusionservo.torch_data import PairDataset
-from fusionservo.train import RunError, load_run, train
+from fusionservo.data.torch_data import PairDataset
+from fusionservo.learn.run_folder import RunError, load_run
+from fusionservo.learn.train import train
 from test_learning_fixtures import make_dataset
 
 

@@ -1,4 +1,4 @@
-"""The train / evaluate / export / ablate subcommands (``fusionservo.cli_learning``): JSON summaries,
+"""The train / evaluate / export / ablate subcommands (``fusionservo.cli.learning``): JSON summaries,
 files, and bad input as one line on stderr with exit status 2."""
 
 from __future__ import annotations
@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fusionservo.ablate import ablate, grid_map_specs, read_grid
+from fusionservo.learn.ablate import ablate, grid_map_specs, read_grid
 from fusionservo.cli import main
-from fusionservo.dataset import load
-from fusionservo.export import export
+from fusionservo.data.dataset import load
+from fusionservo.learn.export import export
 from fusionservo.maps import load_maps
 from fusionservo.policy import load_policy
-from fusionservo.train import DEFAULTS, PRESETS
+from fusionservo.learn.config import DEFAULTS, PRESETS
 from test_learning_fixtures import make_dataset
 
 ROOT = Path(__file__).resolve().parents[1]

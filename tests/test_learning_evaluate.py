@@ -11,11 +11,12 @@ import pytest
 import torch
 
 from fusionservo import geometry as g
-from fusionservo.dataset import DatasetError, load
-from fusionservo.evaluate import autocorrelation, evaluate
+from fusionservo.data.dataset import DatasetError, load
+from fusionservo.learn.evaluate import autocorrelation, evaluate
 from fusionservo.maps import MapSpec, compute_maps
-from fusionservo.torch_data import PairDataset
-from fusionservo.train import RunError, load_run, train
+from fusionservo.data.torch_data import PairDataset
+from fusionservo.learn.run_folder import RunError, load_run
+from fusionservo.learn.train import train
 from test_learning_fixtures import make_dataset
 
 

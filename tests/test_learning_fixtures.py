@@ -1,4 +1,4 @@
-"""Tiny datasets for the learning tests, made by the real ``fusionservo.dataset.generate``."""
+"""Tiny datasets for the learning tests, made by the real ``fusionservo.data.dataset.generate``."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
-from fusionservo.dataset import generate, load
-from fusionservo.scene import Scene
-from fusionservo.torch_data import PairDataset
+from fusionservo.data.dataset import generate, load
+from fusionservo.data.scene import Scene
+from fusionservo.data.torch_data import PairDataset
 
 
 def make_dataset(root: Path, n: int = 12, size: int = 48, seed: int = 0, split: str = "pair"):

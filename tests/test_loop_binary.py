@@ -1,5 +1,5 @@
 """The headless binary ``fusionservo-loop`` (built here by cargo) running an exported policy in
-embedded Python: the same episodes as ``fusionservo.servo``, and clear errors."""
+embedded Python: the same episodes as ``fusionservo.loop.servo``, and clear errors."""
 
 from __future__ import annotations
 
@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from fusionservo import servo
-from fusionservo.export import export
+from fusionservo.loop import servo
+from fusionservo.learn.export import export
 from fusionservo.maps import MapSpec, compute_maps
-from fusionservo.train import train
+from fusionservo.learn.train import train
 from test_learning_fixtures import make_dataset
 
 ROOT = Path(__file__).resolve().parents[1]

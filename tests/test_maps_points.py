@@ -9,7 +9,8 @@ import skimage.data
 from skimage.feature import hessian_matrix_det
 
 from fusionservo.maps import DETECTORS, detect_points, hessian_response, point_map, point_maps, surf_keypoints
-from fusionservo.maps.points import default_kernel, to_gray
+from fusionservo._io import rgb_to_grey as to_gray
+from fusionservo.maps.points import default_kernel
 
 
 def blob(shape, centre, sigma, bright=True):

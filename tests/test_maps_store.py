@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 
 from fusionservo.cli import main
-from fusionservo.dataset import DatasetError, generate
+from fusionservo.data.dataset import DatasetError, generate
 from fusionservo.maps import KINDS, MapSpec, compute_maps, load_maps
 from fusionservo.maps.moments import moment_maps
 from fusionservo.maps.points import point_maps
 from fusionservo.maps.segmentation import segmentation_map
-from fusionservo.scene import Scene
-from fusionservo.torch_data import PairDataset
+from fusionservo.data.scene import Scene
+from fusionservo.data.torch_data import PairDataset
 
 
 @pytest.fixture(scope="module")

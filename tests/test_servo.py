@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from fusionservo import geometry as g
-from fusionservo import servo
+from fusionservo.loop import servo
 from fusionservo.cli import main
-from fusionservo.scene import Scene
-from fusionservo.sim import ur5_forward, ur5_jacobian
+from fusionservo.data.scene import Scene
+from fusionservo.loop.sim import ur5_forward, ur5_jacobian
 
 
 @pytest.fixture(scope="module")
@@ -161,7 +161,7 @@ class TestOutputs:
         ("visp-servoSimu3D-cdMc", "pbvs", None, math.exp(-1 * 8)),
     ])
     def test_named_scenarios(self, scene, tmp_path, scenario, controller, initial_error, decay):
-        from fusionservo.scenarios import SCENARIOS, VispScenario
+        from fusionservo.loop.scenarios import SCENARIOS, VispScenario
 
         sc = SCENARIOS[scenario]
         if isinstance(sc, VispScenario):
@@ -178,7 +178,7 @@ class TestOutputs:
 
 
 def test_legend_labels_drop_shared_folders():
-    from fusionservo.report import legend_labels
+    from fusionservo.loop.report import legend_labels
 
     names = ["pbvs", "/r/abl/no-fusion/seed0/export/model.onnx", "/r/abl/surf/seed0/export/model.onnx"]
     assert legend_labels(names) == {"pbvs": "pbvs", names[1]: "no-fusion/seed0/export/model.onnx",

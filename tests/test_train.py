@@ -13,9 +13,11 @@ import numpy as np
 import pytest
 import torch
 
-from fusionservo.dataset import DatasetError
+from fusionservo.data.dataset import DatasetError
 from fusionservo.maps import MapSpec, compute_maps
-from fusionservo.train import PRESETS, RunError, load_run, resolve_config, train
+from fusionservo.learn.config import PRESETS, resolve_config
+from fusionservo.learn.run_folder import RunError, load_run
+from fusionservo.learn.train import train
 from test_learning_fixtures import make_dataset
 
 
@@ -87,7 +89,7 @@ def test_ddp_on_two_gloo_processes_matches_one_process(data, tmp_path):
     config.write_text(json.dumps(tiny(str(data), str(tmp_path / "ddp"), batch_size=4, **common) | {"progress": False}))
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-                           "-m", "fusionservo.train", str(config), "--quiet"],
+                           "-m", "fusionservo.learn.train", str(config), "--quiet"],
                           capture_output=True, text=True, timeout=240, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
     meta = json.loads((tmp_path / "ddp" / "config.json").read_text())
@@ -166,7 +168,7 @@ def test_bad_input_raises_clear_errors(data, tmp_path):
 
 
 def test_early_stopping_keeps_the_best_epoch_and_stays_stopped(data, tmp_path, monkeypatch):
-    import fusionservo.train as t
+    import fusionservo.learn.train as t
 
     scripted = iter([1.0, 0.5, 0.7, 0.9, 0.8, 0.1])
     monkeypatch.setattr(t, "_validate", lambda *a, **k: next(scripted))

@@ -17,7 +17,6 @@ to seconds (for tests), and the numbers it prints are then meaningless beyond "i
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from dataclasses import dataclass
@@ -26,7 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from . import free_camera
-from .scenarios import SEED000_ONLINE
+from ._io import write_json_atomic
+from .loop.scenarios import SEED000_ONLINE
 
 
 @dataclass(frozen=True)
@@ -105,14 +105,14 @@ def _table(rows: list[list], header: list[str]) -> str:
 
 def run_demo(out: str | os.PathLike = "runs/demo", quick: bool = False, progress: bool = True) -> dict:
     """Runs the pipeline into the report folder ``out``; returns (and writes) ``summary.json``."""
-    from .dataset import generate
-    from .evaluate import evaluate
-    from .export import export
+    from .data.dataset import generate
+    from .learn.evaluate import evaluate
+    from .learn.export import export
     from .maps import MapSpec, compute_maps
     from .policy import load_policy
-    from .scene import Scene
-    from .servo import LoopSettings, PolicyController, run_servo
-    from .train import train
+    from .data.scene import Scene
+    from .loop.servo import LoopSettings, PolicyController, run_servo
+    from .learn.train import train
 
     budget = QUICK if quick else DemoBudget()
     out = Path(out)
@@ -140,8 +140,7 @@ def run_demo(out: str | os.PathLike = "runs/demo", quick: bool = False, progress
     summary = {"budget": {k: (dict(v) if k == "train" else v) for k, v in budget.__dict__.items()}, "quick": quick,
                "label_law": law, "dataset": str(ds.root), "offline": offline,
                "servo": {k: v["aggregate"] for k, v in servo_runs.items()}, "stages": log}
-    (out / "summary.json.tmp").write_text(json.dumps(summary, indent=2, default=float))
-    (out / "summary.json.tmp").replace(out / "summary.json")
+    write_json_atomic(out / "summary.json", summary, default=float)
     _write_index(out, summary, servo_runs)
     return summary
 
@@ -155,7 +154,7 @@ def _write_index(out: Path, summary: dict, servo_runs: dict) -> None:
         off_rows.append([f"{name} MSE ×10⁻⁶"] + [f"{v:.4g}" for v in m["mse_paper"]["seed000_x1e-6_rad"]])
         off_rows.append([f"{name} RMSE / label std"] + [f"{v:.3f}" for v in m["rel_rmse"]])
     first = next(iter(summary["offline"].values()))
-    off_rows.append([f"PBVS λ=0.72 MSE ×10⁻⁶"] + [f"{v:.4g}" for v in first["pbvs"]["mse_paper"]["seed000_x1e-6_rad"]])
+    off_rows.append(["PBVS λ=0.72 MSE ×10⁻⁶"] + [f"{v:.4g}" for v in first["pbvs"]["mse_paper"]["seed000_x1e-6_rad"]])
     lines = [
         "# fusionservo demo report", "",
         f"Quick mode: {summary['quick']}. Stage timings: "

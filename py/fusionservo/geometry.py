@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from . import _core
-from ._validate import batch, positive
+from ._io import batch, positive
 
 __all__ = [
     "euler_to_matrix",
@@ -45,7 +45,11 @@ __all__ = [
     "plane_homography",
     "DEFAULT_V_MAX",
     "DEFAULT_W_MAX",
+    "TWIST_CHANNELS",
 ]
+
+#: Names of the twist components, in the order of every array, table and file.
+TWIST_CHANNELS = ("vx", "vy", "vz", "wx", "wy", "wz")
 
 #: ViSP's camera-simulator speed limits: 1 m/s and π/2 rad/s per component.
 DEFAULT_V_MAX = 1.0

@@ -1,7 +1,7 @@
 """Learned visual-servoing policies loaded from exported files, for the closed loop.
 
 ``load_policy(path)`` opens a ``.onnx`` (onnxruntime, CPUExecutionProvider) or ``.pt``
-(TorchScript) file written by :func:`fusionservo.export.export`, together with its JSON sidecar,
+(TorchScript) file written by :func:`fusionservo.learn.export.export`, together with its JSON sidecar,
 and returns a :class:`Policy`: ``policy(current_rgb, desired_rgb, maps) → (6,)`` twist
 ``(vx, vy, vz, ωx, ωy, ωz)`` in m/s and rad/s in the current camera frame.
 
@@ -13,7 +13,8 @@ Inputs, checked against the sidecar with a ``ValueError`` that says what was exp
   :mod:`fusionservo.maps` stores them; ``None`` or ``{}`` for a policy without maps.
   :meth:`Policy.maps_of` computes them for one image with the trained parameters.
 
-The input is assembled in the training channel order ``[I1 = desired, I2 = current, A1 = maps of
+Loading an ``.onnx`` policy imports neither torch nor the training code. The input is assembled
+by :func:`fusionservo.maps.stack.stack_input`, as in training, in the channel order ``[I1 = desired, I2 = current, A1 = maps of
 the desired image, A2 = maps of the current image]`` (kinds in the trained order), divided by 255.
 """
 
@@ -25,9 +26,17 @@ from pathlib import Path
 
 import numpy as np
 
-from ._validate import read_json
-from .export import SIDECAR_VERSION, sidecar_path
-from .maps.store import record_name
+from ._io import read_json
+from .maps.stack import record_name, stack_input
+
+#: Version of the JSON sidecar ``<file>.json`` written beside every exported policy.
+SIDECAR_VERSION = 1
+
+
+def sidecar_path(model_path: str | os.PathLike) -> Path:
+    """Where the JSON description of an exported model lives: ``<file>.json``."""
+    p = Path(model_path)
+    return p.with_name(p.name + ".json")
 
 
 class Policy:
@@ -87,7 +96,7 @@ class Policy:
             raise ValueError(f"{name} must be uint8 RGB of shape {want}, got dtype {a.dtype}")
         if a.shape != want:
             raise ValueError(f"{name} must have shape {want} (the training images' H×W×3), got {a.shape}")
-        return a.transpose(2, 0, 1)
+        return a
 
     def _map(self, m: np.ndarray, kind: str, channels: int, which: str) -> np.ndarray:
         a = np.asarray(m)
@@ -108,7 +117,6 @@ class Policy:
             raise ValueError(f"this policy was trained with maps {self.maps or 'none'}; "
                              + (f"missing {missing}" if missing else "") + ("; " if missing and extra else "")
                              + (f"unexpected {extra}" if extra else ""))
-        parts = [self._image(desired_rgb, "desired_rgb"), self._image(current_rgb, "current_rgb")]
         pairs = {}
         for spec in self.map_specs:
             kind = record_name(spec)
@@ -117,9 +125,9 @@ class Policy:
                 raise ValueError(f"maps[{kind!r}] must be a pair (current_map, desired_map)")
             pairs[kind] = (self._map(value[0], kind, int(spec["channels"]), "current"),
                            self._map(value[1], kind, int(spec["channels"]), "desired"))
-        parts += [pairs[k][1] for k in self.maps] + [pairs[k][0] for k in self.maps]
-        x = np.concatenate(parts, axis=0).astype(np.float32) / np.float32(255.0)
-        return x[None]
+        x = stack_input(self._image(desired_rgb, "desired_rgb"), self._image(current_rgb, "current_rgb"),
+                        [pairs[k][1] for k in self.maps], [pairs[k][0] for k in self.maps])
+        return (x.astype(np.float32) / np.float32(255.0))[None]
 
     def maps_of(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
         """The trained maps ``{name: C×H×W uint8}`` of one RGB image, with the trained parameters."""
@@ -127,7 +135,7 @@ class Policy:
         from .maps.moments import MomentNormalization
         from .maps.store import finish
 
-        image = self._image(rgb, "rgb").transpose(1, 2, 0)
+        image = self._image(rgb, "rgb")
         out = {}
         for spec in self.map_specs:
             norm = MomentNormalization.from_dict(spec["normalization"]) if spec.get("normalization") else None

@@ -24,9 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .moments import moment_maps
 from .points import DETECTORS, point_maps, surf_keypoints
-from .segmentation import segmentation_map
 
 SEG_VARIANTS = {"seg": "region", "seg-binary": "binary", "seg-dilate": "dilate", "seg-erode": "erode"}
 MOMENT_KINDS = {"moments-chaumette": "chaumette", "moments-tahri": "tahri"}
@@ -60,6 +58,9 @@ class MapSpec:
 
     def compute(self, images: np.ndarray) -> np.ndarray:
         """Maps ``(N, C, H, W)`` of RGB images ``(N, H, W, 3)``: uint8, or float64 for moment kinds."""
+        from .moments import moment_maps
+        from .segmentation import segmentation_map
+
         family = _family(self.kind)
         p = {k: v for k, v in self.params.items() if v is not None}
         if family == "points":
@@ -87,6 +88,9 @@ def _family(kind: str) -> str:
 def _fixed_defaults(kind: str) -> dict:
     """The defaults of ``kind``'s parameters that do not depend on the image size, read from the
     functions that apply them (the kernel and segmentation radii scale with the size: left out)."""
+    from .moments import moment_maps
+    from .segmentation import segmentation_map
+
     if kind in MOMENT_KINDS:
         fn, keys = moment_maps, ("grid", "overlap", "foreground")
     elif kind in ("seg-dilate", "seg-erode"):

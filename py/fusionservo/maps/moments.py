@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .segmentation import rgb_to_grey
+from .._io import rgb_to_grey
 
 #: Highest moment order the features need (eq. 9).
 MAX_ORDER = 5

@@ -16,8 +16,10 @@ import threading
 import numpy as np
 
 from .. import _core
+from .._io import rgb_to_grey
 
 DETECTORS = ("surf", "brisk", "orb", "sift", "akaze")
+#: The short side of the images the papers' sizes were tuned on (1280×720).
 PAPER_SHORT_SIDE = 720
 PAPER_F_SD = 5.0
 
@@ -29,16 +31,6 @@ def _check_gray(gray: np.ndarray) -> np.ndarray:
     if g.size == 0:
         raise ValueError(f"gray is empty: shape {g.shape}")
     return np.ascontiguousarray(g)
-
-
-def to_gray(rgb: np.ndarray) -> np.ndarray:
-    """ITU-R BT.601 luma of an H×W×3 uint8 image, as ``cv2.cvtColor(…, COLOR_RGB2GRAY)``."""
-    import cv2
-
-    a = np.asarray(rgb)
-    if a.ndim != 3 or a.shape[2] != 3 or a.dtype != np.uint8:
-        raise ValueError(f"images must be H×W×3 uint8, got shape {a.shape} dtype {a.dtype}")
-    return cv2.cvtColor(np.ascontiguousarray(a), cv2.COLOR_RGB2GRAY)
 
 
 def default_kernel(shape: tuple[int, int]) -> tuple[int, float]:
@@ -123,7 +115,7 @@ def point_maps(images: np.ndarray, detector: str = "surf", f_s: int | None = Non
         raise ValueError(f"images must be N×H×W×3 uint8, got shape {a.shape} dtype {a.dtype}")
     d_fs, d_sd = default_kernel(a.shape[1:3])
     f_s, f_sd = f_s or d_fs, f_sd or d_sd
-    grays = np.stack([to_gray(im) for im in a]) if len(a) else np.zeros(a.shape[:3], np.uint8)
+    grays = np.stack([rgb_to_grey(im, "images") for im in a]) if len(a) else np.zeros(a.shape[:3], np.uint8)
     if detector == "surf":
         return _core.surf_maps(np.ascontiguousarray(grays), int(f_s), float(f_sd), float(params.get("hessian_threshold", 100.0)),
                                int(params.get("n_octaves", 4)), int(params.get("n_octave_layers", 3)), None)

@@ -30,31 +30,17 @@ import numpy as np
 from scipy import ndimage
 from skimage.morphology import disk
 
+from .._io import rgb_to_grey
+from .points import PAPER_SHORT_SIDE
+
 #: Seed 001's structuring-element radii (§4.2.1, §4.2.3), tuned on 1280×720 images.
 PAPER_RADII = {"s_o": 100, "s_c": 10, "s_e": 8}
-#: The short side of the images the paper's radii were tuned on.
-PAPER_SHORT_SIDE = 720
 #: Map variants of seed 001, Table 4.
 VARIANTS = ("region", "binary", "dilate", "erode")
 #: Largest side of the disturbing square (seed 001: "maximum size 7").
 MAX_DISTURB_PX = 7
 
 _PREWITT = np.array([[1.0, 1.0, 1.0], [0.0, 0.0, 0.0], [-1.0, -1.0, -1.0]]) / 6.0
-
-
-def check_rgb(image: np.ndarray) -> np.ndarray:
-    """Return ``image`` if it is a non-empty H×W×3 uint8 array, else raise ``ValueError``."""
-    image = np.asarray(image)
-    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-        raise ValueError(f"image must be H×W×3 uint8, got shape {image.shape} dtype {image.dtype}")
-    if image.shape[0] == 0 or image.shape[1] == 0:
-        raise ValueError(f"image must be non-empty, got shape {image.shape}")
-    return image
-
-
-def rgb_to_grey(rgb: np.ndarray) -> np.ndarray:
-    """Algorithm 1, step 1: H×W×3 uint8 RGB → H×W uint8 grey (ITU-R 601 luma, as ``rgb2gray``)."""
-    return cv2.cvtColor(check_rgb(rgb), cv2.COLOR_RGB2GRAY)
 
 
 def scaled_radius(paper_radius: int, shape: tuple[int, ...]) -> int:

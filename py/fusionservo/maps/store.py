@@ -15,14 +15,13 @@ import json
 import os
 import re
 from concurrent.futures import ThreadPoolExecutor
-from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .._staging import staged_folder
-from ..dataset import Dataset, DatasetError, load
+from .._io import staged_folder
+from ..data.dataset import Dataset, DatasetError, load
 from .kinds import MapSpec
 from .moments import MomentNormalization
 
@@ -39,12 +38,6 @@ def map_name(kind: str, variant: str | None = None) -> str:
     if not isinstance(variant, str) or not _VARIANT.match(variant):
         raise ValueError(f"map variant must be letters, digits and - _ . + (not first), got {variant!r}")
     return f"{kind}@{variant}"
-
-
-def record_name(record: Mapping) -> str:
-    """The map name of a stored or exported map record (records written before names existed
-    carry only their kind, which was their name)."""
-    return record.get("name", record["kind"])
 
 
 def kind_of(name: str) -> str:

@@ -7,6 +7,8 @@ linear outputs, wrapped with input resizing and normalization and label de-stand
 Architectures (``arch``):
 
 - ``"resnet18"`` — seed 000 Fig. 2;
+- ``"resnet18-half"`` — the same layout at half width (32–256 channels), from scratch only: the
+  trunk of the ``servo`` preset, about 3.6× the training throughput of ResNet-18 on 2 cores;
 - ``"alexnet"`` — seed 001 Fig. 4, fully connected layers kept except the last;
 - ``"ribeiro"`` — Ribeiro et al.'s direct-regression CNN, seed 001's from-scratch baseline,
   Glorot-initialized (:mod:`.ribeiro` says where its layer list comes from).
@@ -20,48 +22,29 @@ the input size (:mod:`.pooling`) so that every network exports to ONNX.
 
 from __future__ import annotations
 
-import os
+import importlib
+from typing import Any
 
-from torch import nn
-
-from .fusion import FusionNet
-from .inflation import GREY_WEIGHTS, first_conv, inflate_rgb_filters, transfer_map_filters
-from .pooling import StaticAdaptiveAvgPool2d, freeze_adaptive_pools
-from .pretrained import file_sha256, load_state_dict
-from .ribeiro import RibeiroNet
-from .torchvision_nets import SPECS, torchvision_backbone
-
-ARCHS = ("resnet18", "alexnet", "ribeiro")
+ARCHS = ("resnet18", "resnet18-half", "alexnet", "ribeiro")
 #: Smallest input side each backbone's pooling chain accepts.
-MIN_INPUT_SIZE = {"resnet18": 32, "alexnet": 63, "ribeiro": 32}
+MIN_INPUT_SIZE = {"resnet18": 32, "resnet18-half": 32, "alexnet": 63, "ribeiro": 32}
 
 
-def build(arch: str, in_channels: int, pretrained: str | os.PathLike | None = None, input_size: int = 227,
-          rgb_images: int = 2, dropout: float | None = None) -> FusionNet:
-    """The early-fusion network ``arch`` for ``in_channels`` input channels.
 
-    ``pretrained``: local torchvision-format state dict of the RGB model, or ``None`` (from
-    scratch). ``input_size``: side the input is resized to (paper: 227). ``rgb_images``: number
-    of RGB images at the front of the input (2; 0 for a maps-only network). ``dropout``: override
-    of the architecture's dropout probability (AlexNet, Ribeiro: 0.5).
-    """
-    if arch not in ARCHS:
-        raise ValueError(f"unknown arch {arch!r}; expected one of {ARCHS}")
-    if int(in_channels) != in_channels or in_channels < 1:
-        raise ValueError(f"in_channels must be a positive integer, got {in_channels}")
-    if int(input_size) != input_size or input_size < MIN_INPUT_SIZE[arch]:
-        raise ValueError(f"input_size for {arch} must be an integer ≥ {MIN_INPUT_SIZE[arch]}, got {input_size}")
-    if in_channels < 3 * rgb_images:
-        raise ValueError(f"in_channels={in_channels} cannot hold {rgb_images} RGB images (needs ≥ {3 * rgb_images})")
-    if arch == "ribeiro":
-        if pretrained is not None:
-            raise ValueError("ribeiro is trained from scratch with Glorot initialization (seed 001 §4.2.4); "
-                             "it takes no pretrained weights")
-        backbone: nn.Module = RibeiroNet(in_channels, dropout)
-    else:
-        backbone = torchvision_backbone(arch, in_channels, pretrained, rgb_images, dropout)
-    # Fixed pooling windows for this input size: exact, and exportable to ONNX.
-    return FusionNet(freeze_adaptive_pools(backbone, in_channels, input_size), in_channels, input_size)
+#: Where each public name lives; imported on first use, so that the architecture names are
+#: known (e.g. to the command line) without loading torch.
+_LAZY = {
+    "build": "factory", "FusionNet": "fusion", "GREY_WEIGHTS": "inflation", "first_conv": "inflation",
+    "inflate_rgb_filters": "inflation", "transfer_map_filters": "inflation", "StaticAdaptiveAvgPool2d": "pooling",
+    "freeze_adaptive_pools": "pooling", "file_sha256": "pretrained", "load_state_dict": "pretrained",
+    "RibeiroNet": "ribeiro", "SPECS": "torchvision_nets", "torchvision_backbone": "torchvision_nets",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(f"{__name__}.{_LAZY[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 __all__ = ["ARCHS", "GREY_WEIGHTS", "MIN_INPUT_SIZE", "SPECS", "FusionNet", "RibeiroNet", "StaticAdaptiveAvgPool2d",

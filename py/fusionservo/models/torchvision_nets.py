@@ -1,4 +1,4 @@
-"""ResNet-18 (seed 000 §2.2, Fig. 2) and AlexNet (seed 001 §3, Fig. 4) as early-fusion regressors.
+"""ResNet-18 (seed 000 §2.2, Fig. 2), its half-width variant and AlexNet (seed 001 §3, Fig. 4) as early-fusion regressors.
 
 Both start from torchvision's definition with ``weights=None`` (nothing is downloaded). With a
 local torchvision-format state dict the RGB network is loaded first, then its first convolution
@@ -51,6 +51,36 @@ def _resnet18(dropout: float | None) -> nn.Module:
     return torchvision.models.resnet18(weights=None)
 
 
+class _HalfResNet18(torchvision.models.ResNet):
+    """ResNet-18's layout (BasicBlock × [2, 2, 2, 2], seed 000 Fig. 2) at half width: 32, 64, 128
+    and 256 channels, about a quarter of the operations — a trunk that trains and runs on 2 cores."""
+
+    WIDTHS = (32, 64, 128, 256)
+
+    def __init__(self) -> None:
+        nn.Module.__init__(self)  # torchvision's __init__ hard-codes the widths; the layers are its own
+        w = self.WIDTHS
+        self._norm_layer, self.dilation, self.groups, self.base_width, self.inplanes = nn.BatchNorm2d, 1, 1, 64, w[0]
+        self.conv1 = nn.Conv2d(3, w[0], kernel_size=7, stride=2, padding=3, bias=False)
+        self.bn1, self.relu, self.maxpool = nn.BatchNorm2d(w[0]), nn.ReLU(inplace=True), nn.MaxPool2d(3, 2, 1)
+        block = torchvision.models.resnet.BasicBlock
+        self.layer1 = self._make_layer(block, w[0], 2)
+        self.layer2, self.layer3, self.layer4 = (self._make_layer(block, c, 2, stride=2) for c in w[1:])
+        self.avgpool, self.fc = nn.AdaptiveAvgPool2d((1, 1)), nn.Linear(w[3], 1000)
+        for m in self.modules():  # torchvision's ResNet initialization
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+            elif isinstance(m, nn.BatchNorm2d):
+                nn.init.constant_(m.weight, 1)
+                nn.init.constant_(m.bias, 0)
+
+
+def _resnet18_half(dropout: float | None) -> nn.Module:
+    if dropout:
+        raise ValueError(f"resnet18-half has no dropout layer; got dropout={dropout}")
+    return _HalfResNet18()
+
+
 def _alexnet(dropout: float | None) -> nn.Module:
     return torchvision.models.alexnet(weights=None, dropout=0.5 if dropout is None else float(dropout))
 
@@ -58,6 +88,7 @@ def _alexnet(dropout: float | None) -> nn.Module:
 SPECS = {
     "resnet18": _Spec(_resnet18, "conv1", "fc", _resnet_init),
     "alexnet": _Spec(_alexnet, "features.0", "classifier.6", _default_init),
+    "resnet18-half": _Spec(_resnet18_half, "conv1", "fc", _resnet_init),
 }
 
 
@@ -71,6 +102,8 @@ def torchvision_backbone(name: str, in_channels: int, pretrained: str | os.PathL
     """
     spec = SPECS[name]
     net = spec.make(dropout)
+    if pretrained is not None and name == "resnet18-half":
+        raise ValueError("resnet18-half has no torchvision weights; it is trained from scratch")
     if pretrained is not None:
         state = load_state_dict(pretrained)
         try:

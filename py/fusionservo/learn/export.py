@@ -24,21 +24,18 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .dataset import load as load_dataset
-from .models import file_sha256
-from .train import CHANNELS, load_pt, load_run, open_pairs, write_json_atomic
+from ..data.dataset import load as load_dataset
+from ..models import file_sha256
+from .._io import write_json_atomic
+from ..geometry import TWIST_CHANNELS
+from ..policy import SIDECAR_VERSION, sidecar_path
+from .run_folder import load_pt, load_run
+from .train import open_pairs
 
 FORMATS = {"onnx": "model.onnx", "torchscript": "model.pt"}
-SIDECAR_VERSION = 1
 PARITY_INPUTS = 100
 PARITY_ATOL = 1e-4
 ONNX_OPSET = 17
-
-
-def sidecar_path(model_path: str | os.PathLike) -> Path:
-    """Where the JSON description of an exported model lives: ``<file>.json``."""
-    p = Path(model_path)
-    return p.with_name(p.name + ".json")
 
 
 def _parity_inputs(meta: dict, n: int) -> torch.Tensor:
@@ -126,7 +123,7 @@ def export(run: str | os.PathLike, format: str = "onnx", out: str | os.PathLike 
         "input": {"name": "input", "shape": ["batch", derived["in_channels"], *derived["dataset"]["image_size"]],
                   "dtype": "float32", "range": "[0, 1]: uint8 images and maps divided by 255",
                   "order": "I1 = desired RGB, I2 = current RGB, A1 = maps of I1, A2 = maps of I2"},
-        "output": {"name": "twist", "channels": list(CHANNELS), "units": "m/s and rad/s, current camera frame"},
+        "output": {"name": "twist", "channels": list(TWIST_CHANNELS), "units": "m/s and rad/s, current camera frame"},
         "input_normalization": derived["input_normalization"], "label_standardization": derived["label_standardization"],
         "label_lambda": cfg["lam"] if cfg["lam"] is not None else derived["dataset"]["lambda"],
         "run": str(run.resolve()), "best_epoch": best["epoch"], "best_val_loss": best["val_loss"],

@@ -23,10 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _core
-from . import geometry as g
-from .sampler import PoseSampler
-from .scene import Scene
+from .. import _core
+from .. import geometry as g
+from .._io import write_json_atomic
+from ..data.sampler import PoseSampler
+from ..data.scene import Scene
 
 ORACLES = ("pbvs", "label", "ibvs")
 DEG = math.pi / 180
@@ -34,23 +35,28 @@ DEG = math.pi / 180
 
 @dataclass(frozen=True)
 class LoopSettings:
-    """Robot and loop parameters; defaults are ViSP's camera simulator's and seed 000's.
+    """Robot and loop parameters; defaults are ``fusionservo-sim``'s (``_core.loop_defaults()``:
+    ViSP's camera simulator's and seed 000's).
 
     ``converge_twist`` (norm of the applied twist) and ``converge_pixel_mse`` (eq. 7) together
     stop an episode as converged (the pixel threshold is not ~0 because a camera a few µm off
     the goal flips a border column between texture and fill: up to ~20 on a textured scene); ``ur5_base`` (wTbase) and ``ur5_hand_eye`` (flangeTcamera)
-    are 4×4 or ``None`` for the defaults of ``fusionservo-sim`` (see the README).
+    are 4×4 or ``None`` for the defaults of ``fusionservo-sim`` (see the README); ``diverge_factor``
+    stops an episode as ``diverged`` once its translation error exceeds that many times the initial
+    one (``None``: never).
     """
 
-    robot: str = "ur5"
-    dt: float = 0.04
-    max_steps: int = 1000
-    v_max: float = g.DEFAULT_V_MAX
-    w_max: float = g.DEFAULT_W_MAX
-    converge_twist: float = 1e-5
-    converge_pixel_mse: float = 25.0
+    _defaults = _core.loop_defaults()
+    robot: str = _defaults["robot"]
+    dt: float = _defaults["dt"]
+    max_steps: int = _defaults["max_steps"]
+    v_max: float = _defaults["v_max"]
+    w_max: float = _defaults["w_max"]
+    converge_twist: float = _defaults["converge_twist"]
+    converge_pixel_mse: float = _defaults["converge_pixel_mse"]
     ur5_base: tuple | None = None
     ur5_hand_eye: tuple | None = None
+    diverge_factor: float | None = _defaults["diverge_factor"]
 
     def __post_init__(self) -> None:
         if self.robot not in ("ur5", "free"):
@@ -137,7 +143,7 @@ def load_controller(spec: str) -> str | PolicyController:
     if spec in ORACLES:
         return spec
     if spec.endswith((".onnx", ".pt")):
-        from .policy import load_policy
+        from ..policy import load_policy
 
         return PolicyController(load_policy(spec), spec)
     raise ValueError(f"controller must be one of {ORACLES} or a .onnx/.pt policy file, got {spec!r}")
@@ -201,18 +207,22 @@ def run_episodes(
     return results
 
 
+#: σ multipliers of the start-pose spreads.
+SPREADS = {"dataset": 1.0, "wide": 2.0, "large": 4.0}
+
+
 def start_poses(scene: Scene, n: int, seed: int, spread: str = "dataset", sampler: PoseSampler | None = None) -> np.ndarray:
     """``n`` start poses ``(n, 6)`` around the scene's reference pose.
 
     ``spread="dataset"`` draws from the dataset's sampler (seed 000 §3); ``"wide"`` from the
-    same sampler with every σ doubled (bounds unchanged) — starts the network has rarely seen.
-    Use a seed the dataset did not use (held-out starts).
+    same sampler with every σ doubled, ``"large"`` with every σ ×4 (bounds unchanged: r_z up to
+    ±45°) — starts the network has rarely or never seen, where the classical photometric stage
+    alone fails. Use a seed the dataset did not use (held-out starts).
     """
+    if spread not in SPREADS:
+        raise ValueError(f"spread must be one of {tuple(SPREADS)}, got {spread!r}")
     base = sampler or PoseSampler()
-    if spread == "wide":
-        base = PoseSampler(tuple(2 * s for s in base.sigma), base.bounds, base.max_rejection_rounds)
-    elif spread != "dataset":
-        raise ValueError(f"spread must be 'dataset' or 'wide', got {spread!r}")
+    base = PoseSampler(tuple(SPREADS[spread] * s for s in base.sigma), base.bounds, base.max_rejection_rounds)
     return base.sample(scene.reference_pose, int(n), np.random.default_rng([seed, 2]))
 
 
@@ -240,7 +250,8 @@ def aggregate(results: Sequence[EpisodeResult]) -> dict:
     return out
 
 
-STARTS = ("sampled", "wide")
+#: Scenarios of random start poses and the spread of ``start_poses`` each one uses.
+STARTS = {"sampled": "dataset", "wide": "wide", "large": "large"}
 
 
 def run_servo(
@@ -260,7 +271,7 @@ def run_servo(
     """Runs every controller from the same start poses and writes the report folder ``out``.
 
     ``scenario`` is ``sampled`` (``episodes`` starts from the dataset's sampler, seed ``seed``),
-    ``wide`` (σ doubled), ``seed000-online`` (seed 000's online-test displacement applied to
+    ``wide`` (σ doubled), ``large`` (σ ×4), ``seed000-online`` (seed 000's online-test displacement applied to
     the scene) or a ViSP example (``visp-ibvs-4pts``, ``visp-servoSimu3D-cdMc``: free camera,
     their own poses, gain and timing, the scene's plane as ViSP's object plane). Writes
     ``summary.json`` (``episodes`` rows and per-controller ``aggregate``), ``twists.png``,
@@ -268,14 +279,14 @@ def run_servo(
     """
     from tqdm import tqdm
 
-    from . import report
+    from . import report  # matplotlib: only when a report is written
     from .scenarios import SCENARIOS, VispScenario, relative_start
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     desired = None
     if scenario in STARTS:
-        starts = g.pose_to_matrix(start_poses(scene, episodes, seed, "dataset" if scenario == "sampled" else "wide"))
+        starts = g.pose_to_matrix(start_poses(scene, episodes, seed, STARTS[scenario]))
     elif isinstance(SCENARIOS.get(scenario), VispScenario):
         visp = SCENARIOS[scenario]
         initial, desired = visp.poses()
@@ -287,7 +298,7 @@ def run_servo(
     elif scenario in SCENARIOS:
         starts = relative_start(SCENARIOS[scenario], scene.reference_pose)[None]
     else:
-        raise ValueError(f"scenario must be one of {STARTS + tuple(SCENARIOS)}, got {scenario!r}")
+        raise ValueError(f"scenario must be one of {(*STARTS, *SCENARIOS)}, got {scenario!r}")
     labels = [c if isinstance(c, str) else getattr(c, "name", "policy") for c in controllers]
     if len(set(labels)) != len(labels):
         raise ValueError(f"controllers need distinct names to be told apart in the summary, got {labels}")
@@ -309,7 +320,5 @@ def run_servo(
         "aggregate": aggregate(results),
         "figures": figures,
     }
-    tmp = out / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2, default=float))
-    tmp.replace(out / "summary.json")
+    write_json_atomic(out / "summary.json", summary, default=float)
     return summary

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from . import _core
-from ._validate import batch
+from .. import _core
+from .._io import batch
 
 
 def ur5_forward(q: ArrayLike) -> np.ndarray:

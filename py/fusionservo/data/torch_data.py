@@ -11,16 +11,16 @@ held in memory; each DataLoader worker maps the image and map files itself.
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch.utils.data import Dataset as TorchDataset
 
-from collections.abc import Sequence
-
 from .dataset import Dataset, load
-from .maps.store import load_maps
+from ..maps.stack import stack_input
+from ..maps.store import load_maps
 
 
 class PairDataset(TorchDataset):
@@ -63,7 +63,5 @@ class PairDataset(TorchDataset):
     def __getitem__(self, k: int) -> tuple[torch.Tensor, torch.Tensor]:
         desired, current = self.pairs[k]
         images, maps = self._open()
-        parts = [images[desired].transpose(2, 0, 1), images[current].transpose(2, 0, 1)]
-        parts += [m[desired] for m in maps] + [m[current] for m in maps]
-        x = np.concatenate(parts, axis=0)
-        return torch.from_numpy(np.ascontiguousarray(x)).float().div_(255.0), torch.from_numpy(self.labels[k])
+        x = stack_input(images[desired], images[current], [m[desired] for m in maps], [m[current] for m in maps])
+        return torch.from_numpy(x).float().div_(255.0), torch.from_numpy(self.labels[k])

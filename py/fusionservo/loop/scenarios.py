@@ -51,7 +51,7 @@ class VispScenario:
 
     def poses(self) -> tuple[np.ndarray, np.ndarray]:
         """``(initial, desired)`` world-frame camera poses as 4×4 matrices."""
-        from . import geometry as g
+        from .. import geometry as g
 
         def w_t_c(v):
             m = np.eye(4)
@@ -80,7 +80,7 @@ def relative_start(scenario: Scenario, reference_pose: np.ndarray) -> np.ndarray
 
     Seed 000's poses are in its UR5's base frame; only their relative displacement carries over.
     """
-    from . import geometry as g
+    from .. import geometry as g
 
     initial, desired = scenario.poses()
     delta = np.linalg.inv(g.pose_to_matrix(desired)) @ g.pose_to_matrix(initial)

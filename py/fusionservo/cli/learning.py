@@ -6,7 +6,7 @@ sidecar, ``OUT/ablation.json``); bad input raises ``ValueError`` / ``FileNotFoun
 one-line message, which the main CLI prints before exiting non-zero.
 
 Several devices: ``torchrun --nproc_per_node N -m fusionservo.cli train ...`` (or
-``python -m fusionservo.train CONFIG.json``).
+``python -m fusionservo.learn.train CONFIG.json``).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ def _overrides(args: argparse.Namespace) -> dict:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from .train import dist_env, train
+    from ..learn.train import dist_env, train
 
     config = {"data": args.data, "out": args.out, "preset": args.preset, "maps": args.maps, **_overrides(args),
               "resume": args.resume, "progress": not args.quiet}
@@ -38,7 +38,7 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from .evaluate import evaluate
+    from ..learn.evaluate import evaluate
 
     result = evaluate(args.run, args.split, args.max_pairs, args.data, plots=not args.no_plots, progress=not args.quiet)
     keys = ("run", "split", "n_samples", "mse", "rmse", "r2", "rel_rmse", "mse_overall", "mse_paper", "figures")
@@ -47,7 +47,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from .export import export, sidecar_path
+    from ..learn.export import export, sidecar_path
 
     path = export(args.run, args.format, args.out)
     print(json.dumps({"file": str(path), **json.loads(sidecar_path(path).read_text())}, indent=2))
@@ -55,7 +55,7 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _ablate(args: argparse.Namespace) -> int:
-    from .ablate import ablate, read_grid
+    from ..learn.ablate import ablate, read_grid
 
     base, configs, maps = read_grid(args.grid)
     if args.configs:
@@ -91,8 +91,8 @@ def _seeds(text: str) -> list[int]:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Adds ``train``, ``evaluate``, ``export`` and ``ablate`` to the ``fusionservo`` subparsers."""
-    from .models import ARCHS
-    from .train import PRESETS
+    from ..models import ARCHS
+    from ..learn.config import PRESETS
 
     tr = subparsers.add_parser("train", help="train an early-fusion CNN (seed 000 Table 1 / seed 001 §4.1)")
     tr.add_argument("--data", required=True, help="dataset folder (from `fusionservo generate`)")

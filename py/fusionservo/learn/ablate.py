@@ -26,11 +26,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ._validate import read_json
+from .._io import read_json
 from .evaluate import evaluate, json_safe
-from .maps import MapSpec, compute_maps
-from .maps.store import kind_of
-from .train import CHANNELS, DEFAULTS, train, write_json_atomic, write_text_atomic
+from ..maps import MapSpec, compute_maps
+from ..maps.store import kind_of
+from .._io import write_json_atomic, write_text_atomic
+from ..geometry import TWIST_CHANNELS
+from .config import DEFAULTS
+from .train import train
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
 #: metrics.json entries aggregated over seeds, with how the table prints them.
@@ -128,7 +131,7 @@ def ablate(configs: Sequence[Mapping], seeds: Sequence[int], out: str | os.PathL
                 row[key] = {"mean": np.nanmean(a, axis=0).tolist(),
                             "std": (np.nanstd(a, axis=0, ddof=1) if len(a) > 1 else np.zeros(6)).tolist()}
         rows.append(row)
-    table = json_safe({"split": split, "seeds": seeds, "base": base, "channels": list(CHANNELS), "rows": rows,
+    table = json_safe({"split": split, "seeds": seeds, "base": base, "channels": list(TWIST_CHANNELS), "rows": rows,
                        "std": "sample standard deviation over seeds (ddof = 1)"})
     write_json_atomic(out / "ablation.json", table)
     write_text_atomic(out / "ablation.md", markdown(table))

@@ -29,9 +29,12 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from . import geometry as g
-from .dataset import load as load_dataset
-from .train import CHANNELS, RunError, load_run, open_pairs, write_json_atomic, write_text_atomic
+from .. import geometry as g
+from ..data.dataset import load as load_dataset
+from .._io import write_json_atomic, write_text_atomic
+from ..geometry import TWIST_CHANNELS
+from .run_folder import RunError, load_run
+from .train import open_pairs
 
 #: seed 001's gain for its PBVS comparison (§4.3.1).
 PBVS_LAMBDA = 0.72
@@ -205,7 +208,7 @@ def evaluate(run: str | os.PathLike, split: str = "test", max_pairs: int | None 
 
     result = {
         "run": str(run), "split": split, "split_mode": ds.meta["splits"]["mode"], "n_samples": int(n),
-        "n_split": int(n_split), "channels": list(CHANNELS), "units": "m/s for v, rad/s for ω",
+        "n_split": int(n_split), "channels": list(TWIST_CHANNELS), "units": "m/s for v, rad/s for ω",
         "label_lambda": cfg["lam"] if cfg["lam"] is not None else ds.lam,
         **channel_metrics(pred, target),
     }

@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from . import geometry as g
+from .. import geometry as g
 
 _DEG = math.pi / 180
 

@@ -8,7 +8,7 @@ import sys
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from .demo import format_summary, run_demo
+    from ..demo import format_summary, run_demo
 
     summary = run_demo(out=args.out, quick=args.quick, progress=not args.quiet)
     print(format_summary(summary))
@@ -29,9 +29,9 @@ def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
 def _generate(args: argparse.Namespace) -> int:
     import math
 
-    from .dataset import generate
-    from .sampler import PoseSampler
-    from .scene import Scene
+    from ..data.dataset import generate
+    from ..data.sampler import PoseSampler
+    from ..data.scene import Scene
 
     deg = math.pi / 180
     scene = Scene.load(args.scene, args.size, args.pose, args.fov,
@@ -52,8 +52,8 @@ def _generate(args: argparse.Namespace) -> int:
 def _maps(args: argparse.Namespace) -> int:
     import time
 
-    from .maps import MapSpec, compute_maps
-    from .maps.kinds import MOMENT_KINDS, SEG_VARIANTS
+    from ..maps import MapSpec, compute_maps
+    from ..maps.kinds import MOMENT_KINDS, SEG_VARIANTS
 
     if args.kind in MOMENT_KINDS:
         params = {"grid": _grid(args.grid), "overlap": args.overlap, "foreground": args.foreground}
@@ -74,8 +74,8 @@ def _maps(args: argparse.Namespace) -> int:
 
 
 def _servo(args: argparse.Namespace) -> int:
-    from .scene import Scene
-    from .servo import LoopSettings, load_controller, run_servo
+    from ..data.scene import Scene
+    from ..loop.servo import LoopSettings, load_controller, run_servo
 
     scene = Scene.load(args.scene, args.size, args.pose, args.fov)
     controllers = [load_controller(c) for c in args.controller]
@@ -112,7 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--quiet", action="store_true", help="no progress bars")
     demo.set_defaults(func=_demo)
 
-    from .scene import BUILTIN_SCENES, DEFAULT_FOV_DEG, DEFAULT_POSE, DEFAULT_SCENE, DEFAULT_SIZE
+    from ..data.scene import BUILTIN_SCENES, DEFAULT_FOV_DEG, DEFAULT_POSE, DEFAULT_SCENE, DEFAULT_SIZE
 
     gen = sub.add_parser("generate", help="render the synthetic dataset of seed 000 §3 from one photograph")
     gen.add_argument("--scene", default=DEFAULT_SCENE,
@@ -138,7 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--out", required=True, help="dataset folder")
     gen.set_defaults(func=_generate)
 
-    from .maps import KINDS
+    from ..maps import KINDS
 
     mp = sub.add_parser("maps", help="compute and cache the early-fusion maps of every image of a dataset")
     mp.add_argument("--data", required=True, help="dataset folder (from `fusionservo generate`)")
@@ -157,8 +157,8 @@ def build_parser() -> argparse.ArgumentParser:
     mp.add_argument("--quiet", action="store_true", help="no progress bar")
     mp.set_defaults(func=_maps)
 
-    from .scenarios import SCENARIOS
-    from .servo import STARTS
+    from ..loop.scenarios import SCENARIOS
+    from ..loop.servo import STARTS
 
     sv = sub.add_parser("servo", help="closed-loop servoing episodes on a UR5 or a free camera, with logs and plots")
     sv.add_argument("--scene", default=DEFAULT_SCENE, help=f"builtin:NAME or an image file (default {DEFAULT_SCENE})")
@@ -168,8 +168,8 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--fov", type=float, default=DEFAULT_FOV_DEG, help="horizontal field of view in degrees (default 60)")
     sv.add_argument("--controller", action="append", required=True,
                     help="pbvs | label | ibvs | PATH.onnx | PATH.pt; repeat to compare several")
-    sv.add_argument("--scenario", default="sampled", choices=STARTS + tuple(SCENARIOS),
-                    help="start poses: sampled (dataset sampler), wide (σ×2), or a named scenario (default sampled)")
+    sv.add_argument("--scenario", default="sampled", choices=(*STARTS, *SCENARIOS),
+                    help="start poses: sampled (dataset sampler), wide (σ×2), large (σ×4), or a named scenario (default sampled)")
     sv.add_argument("--episodes", type=int, default=20, help="start poses for sampled/wide (default 20)")
     sv.add_argument("--seed", type=int, default=1000, help="seed of the start poses (default 1000, held out from datasets)")
     sv.add_argument("--lambda", dest="lam", type=float, default=0.25, help="oracle gain λ (default 0.25, seed 000)")
@@ -181,9 +181,9 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--out", required=True, help="report folder")
     sv.set_defaults(func=_servo)
 
-    from . import cli_learning
+    from . import learning
 
-    cli_learning.register(sub)
+    learning.register(sub)
     return ap
 
 

@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import geometry as g
-from ._staging import staged_folder
+from .. import geometry as g
+from .._io import staged_folder
 from .pairs import SPLITS, split_pairs
 from .sampler import PoseSampler
 from .scene import DEFAULT_POSE, DEFAULT_SCENE, DEFAULT_SIZE, Scene, scene_from_description

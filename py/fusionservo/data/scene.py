@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _core
-from . import geometry as g
-from ._validate import as_float_array, batch
+from .. import _core
+from .. import geometry as g
+from .._io import as_float_array, batch, check_rgb
 
 #: Real photographs bundled with scikit-image, usable as ``builtin:NAME``.
 BUILTIN_SCENES = ("coffee", "astronaut", "chelsea", "rocket", "immunohistochemistry", "hubble_deep_field")
@@ -60,23 +60,7 @@ def load_image(spec: str) -> np.ndarray:
         image = raw
         if raw.ndim == 3 and raw.shape[2] == 3:
             image = cv2.cvtColor(raw, cv2.COLOR_BGR2RGB)
-    return validate_rgb(image, f"scene image {spec}")
-
-
-def validate_rgb(image: np.ndarray, what: str = "image") -> np.ndarray:
-    """``image`` if it is a non-empty H×W×3 uint8 array, else a clear ``ValueError``."""
-    a = np.asarray(image)
-    if a.ndim == 2 or (a.ndim == 3 and a.shape[2] == 1):
-        raise ValueError(f"{what} must be RGB (H×W×3), got a grayscale image of shape {a.shape}")
-    if a.ndim == 3 and a.shape[2] == 4:
-        raise ValueError(f"{what} must be RGB (H×W×3), got RGBA of shape {a.shape}: drop or composite the alpha channel")
-    if a.ndim != 3 or a.shape[2] != 3:
-        raise ValueError(f"{what} must be H×W×3 uint8, got shape {a.shape}")
-    if a.dtype != np.uint8:
-        raise ValueError(f"{what} must be 8-bit (uint8), got dtype {a.dtype}")
-    if a.shape[0] == 0 or a.shape[1] == 0:
-        raise ValueError(f"{what} is empty: shape {a.shape}")
-    return np.ascontiguousarray(a)
+    return check_rgb(image, f"scene image {spec}")
 
 
 def fit_to_size(image: np.ndarray, height: int, width: int) -> np.ndarray:
@@ -143,7 +127,7 @@ class Scene:
     @classmethod
     def from_image(cls, name: str, image: np.ndarray, K: np.ndarray, pose, plane=DEFAULT_PLANE, kmeans: dict | None = None) -> "Scene":
         """A scene from an RGB array already at the working size, validating every part."""
-        image = validate_rgb(image, "reference image")
+        image = check_rgb(image, "reference image")
         K = as_float_array(K, "K")
         if K.shape != (3, 3) or abs(np.linalg.det(K)) < 1e-12:
             raise ValueError(f"K must be an invertible 3×3 matrix, got shape {K.shape}")
@@ -186,12 +170,17 @@ class Scene:
         out = _core.render_views(self.core_args(), np.ascontiguousarray(mats.reshape(-1, 16), np.float64))
         return out.reshape(lead + self.image.shape)
 
-    def core_args(self) -> dict:
-        """The scene as the Rust bindings take it (renderer and servo loop alike)."""
-        return {"image": np.ascontiguousarray(self.image), "k": np.ascontiguousarray(self.K, np.float64),
-                "reference_pose": np.ascontiguousarray(g.pose_to_matrix(self.reference_pose), np.float64),
-                "normal_world": np.ascontiguousarray(self.plane_normal, np.float64),
-                "distance_world": float(self.plane_distance), "fill": np.ascontiguousarray(self.fill, np.uint8)}
+    def core_args(self) -> "_core.Scene":
+        """The scene as the Rust bindings take it (renderer and servo loop alike): a ``_core.Scene``
+        built and validated once per scene, then reused."""
+        handle = self.__dict__.get("_core_scene")
+        if handle is None:
+            handle = _core.Scene(np.ascontiguousarray(self.image), np.ascontiguousarray(self.K, np.float64),
+                                 np.ascontiguousarray(g.pose_to_matrix(self.reference_pose), np.float64),
+                                 np.ascontiguousarray(self.plane_normal, np.float64), float(self.plane_distance),
+                                 np.ascontiguousarray(self.fill, np.uint8))
+            object.__setattr__(self, "_core_scene", handle)
+        return handle
 
     def describe(self) -> dict:
         """The scene's parameters as JSON-able values (the image itself is stored separately)."""
@@ -212,4 +201,4 @@ def scene_from_description(image: np.ndarray, d: dict) -> Scene:
 
 
 __all__ = ["Scene", "BUILTIN_SCENES", "DEFAULT_SCENE", "DEFAULT_POSE", "DEFAULT_SIZE", "DEFAULT_FOV_DEG",
-           "load_image", "validate_rgb", "fit_to_size", "intrinsics", "scene_from_description"]
+           "load_image", "fit_to_size", "intrinsics", "scene_from_description"]

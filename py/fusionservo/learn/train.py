@@ -20,6 +20,12 @@ Presets:
   all; validation on the first 400 validation pairs; 10 epochs; mini-batch 32; learning rate 1e-3
   (the network starts from scratch, nothing is downloaded), dropped ×0.1 after 7 epochs; 0 loader
   workers; evaluation later uses the first 2,000 test pairs. Same optimizer, L2, patience, loss.
+- ``servo`` — for closed-loop servoing, ≤ 20 minutes on 2 cores (issue 11): as ``cpu`` but the
+  training pairs are rendered afresh every epoch around the dataset's scene
+  (:mod:`fusionservo.data.fresh_pairs`, ``train_source="fresh"``: zero, fine and wide
+  displacements), 8,000 per epoch for 16 epochs, learning rate dropped after 12, and bf16
+  autocast with channels-last on the CPU (``amp="bf16"``, ``channels_last="on"``).
+  ``config.json`` lists every difference from ``paper`` (``preset_notes``).
 
 Common to all presets (recorded in ``RUN/config.json``): the labels are standardized with the
 training split's per-channel mean and std — the loss is the RMSE of ``(v − mean)/std`` over the
@@ -35,20 +41,19 @@ the lowest validation loss), ``metrics.csv`` (``epoch, train_loss, val_loss, lr,
 in standardized units), ``summary.json``. Every ``.pt`` file holds only tensors, dicts, lists and
 numbers and loads with ``torch.load(..., weights_only=True)``.
 
-Several devices: launch with ``torchrun --nproc_per_node N -m fusionservo.train CONFIG.json``
+Several devices: launch with ``torchrun --nproc_per_node N -m fusionservo.learn.train CONFIG.json``
 (or ``torchrun … -m fusionservo.cli train …``); multi-node the same way with torchrun's
 rendezvous flags and a run folder on a shared file system. Each process takes one device and a
 ``DistributedSampler`` shard; rank 0 writes every file; batch-norm statistics stay per device. The
 loss of each process is scaled so that the averaged gradient is that of the RMSE over the global
 batch. On CUDA, mixed precision (bf16 where supported, else fp16 with loss scaling) and
-channels-last are used; on CPU neither, and deterministic algorithms are on.
+channels-last are used; on CPU only when asked (``amp="bf16"``, ``channels_last="on"``), and
+deterministic algorithms are on.
 """
 
 from __future__ import annotations
 
 import contextlib
-import csv
-import io
 import json
 import math
 import os
@@ -56,7 +61,6 @@ import platform
 import random
 import sys
 import time
-import uuid
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -67,197 +71,17 @@ from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler, Subset
 from torch.utils.data import Dataset as TorchDataset
 
-from . import __version__
-from ._validate import read_json
-from .dataset import load as load_dataset
-from .models import FusionNet, build, file_sha256, transfer_map_filters
-from .maps.store import record_name
-from .torch_data import PairDataset
+from .. import __version__
+from .._io import write_json_atomic
+from ..data.dataset import load as load_dataset
+from ..data.torch_data import PairDataset
+from ..maps.stack import IMAGE_CHANNELS, channel_order
+from ..models import FusionNet, file_sha256, transfer_map_filters
+from .config import DEFAULTS, FORMAT_VERSION, PRESET_NOTES, PRESETS, resolve_config
+from .run_folder import RunError, load_pt, load_run, model_from_derived, read_run, save_atomic, write_metrics
 
-FORMAT_VERSION = 1
-#: Output channels, in the order of every table and file.
-CHANNELS = ("vx", "vy", "vz", "wx", "wy", "wz")
-#: Channels of the two RGB images at the front of every fused input (I1 = desired, I2 = current).
-IMAGE_CHANNELS = 6
-INPUT_NORMS = ("zscore", "zerocenter", "none")
-
-#: Every config key with the ``paper`` preset's value.
-DEFAULTS: dict = {
-    "data": None,  # dataset folder (required)
-    "out": None,  # run folder (required)
-    "preset": "paper",
-    "maps": [],  # stored map names fused after the images, e.g. ["surf"], ["moments-tahri@960o"]; [] = no fusion
-    "use_images": True,  # False: the maps alone (seed 001 Fig. 5, top)
-    "stage1_run": None,  # run of a maps-only network whose first layer initializes the map channels (Fig. 5)
-    "arch": "resnet18",
-    "pretrained": None,  # local torchvision-format state dict of the RGB network
-    "input_size": 227,
-    "dropout": None,  # override of the architecture's dropout
-    "seed": 0,
-    "epochs": 100,
-    "batch_size": 256,  # per device
-    "lr": 1e-4,
-    "lr_drop_factor": 0.1,  # None: constant learning rate
-    "lr_drop_period": 30,
-    "weight_decay": 1e-3,
-    "patience": 10,  # None: no early stopping
-    "train_pairs_per_epoch": None,  # None: all training pairs every epoch
-    "val_pairs": None,  # None: the whole validation split
-    "eval_pairs": None,  # default of evaluate(); None: the whole split
-    "lam": None,  # label-law gain; None: the dataset's
-    "input_norm": "zscore",
-    "norm_pairs": 512,
-    "standardize_labels": True,
-    "workers": 8,
-    "device": "auto",  # auto | cpu | cuda
-    "amp": "auto",  # auto (CUDA only) | off
-    "channels_last": "auto",  # auto (CUDA only) | off
-    "deterministic": "auto",  # auto (CPU: on, CUDA: off) | on | off
-}
-
-PRESETS: dict[str, dict] = {
-    "paper": {},
-    "paper-alexnet": {"arch": "alexnet", "batch_size": 64, "lr_drop_factor": None, "lr_drop_period": None,
-                      "weight_decay": 1e-4, "patience": None},
-    "cpu": {"input_size": 112, "train_pairs_per_epoch": 2000, "val_pairs": 400, "eval_pairs": 2000, "epochs": 10,
-            "batch_size": 32, "lr": 1e-3, "lr_drop_period": 7, "workers": 0},
-}
-
-#: What each preset changes relative to ``paper``, in words (copied into config.json).
-PRESET_NOTES = {
-    "paper": ["seed 000 Table 1 exactly",
-              "L2 as coupled weight decay on convolution and linear weights only (MATLAB BiasL2Factor 0); "
-              "the last incomplete mini-batch of an epoch dropped (as MATLAB's trainNetwork)"],
-    "paper-alexnet": ["seed 001 §4.1: AlexNet, batch 64, Adam lr 1e-4, 100 epochs, RMSE loss",
-                      "unstated in seed 001, MATLAB trainingOptions defaults: constant learning rate, L2 1e-4, no early stopping"],
-    "cpu": ["input resized to 112×112 inside the network (paper: 227)",
-            "2000 training pairs drawn afresh each epoch, seeded by (seed, epoch) (paper: all)",
-            "validation on the first 400 validation pairs (paper: all)",
-            "10 epochs (paper: 100)", "mini-batch 32 (paper: 256 per device)",
-            "learning rate 1e-3 dropped ×0.1 after 7 epochs (paper: 1e-4, ×0.1 every 30)",
-            "0 data-loader workers; evaluation on the first 2000 test pairs"],
-}
-
-#: Keys read by train() that are not part of a run's identity.
-RUNTIME_KEYS = ("resume", "progress")
-
-
-class RunError(ValueError):
-    """A run folder, checkpoint or configuration that cannot be used as asked."""
-
-
-# ----------------------------------------------------------------------------- files
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Writes ``text`` to ``path`` through a temporary file and ``os.replace``."""
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def write_json_atomic(path: Path, obj: object) -> None:
-    """JSON version of :func:`write_text_atomic`."""
-    write_text_atomic(path, json.dumps(obj, indent=2) + "\n")
-
-
-def save_atomic(obj: dict, path: Path) -> None:
-    """``torch.save`` through a temporary file and ``os.replace``: a reader never sees half a file."""
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
-    with open(tmp, "wb") as f:
-        torch.save(obj, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def load_pt(path: Path, kind: str) -> dict:
-    """A weights-only ``.pt`` file written by this module, with a clear error if corrupt or foreign."""
-    if not path.is_file():
-        raise FileNotFoundError(f"{path} not found")
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # truncated zip, bad pickle, foreign object: all unusable
-        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
-        raise RunError(f"{path} is corrupt or truncated ({type(e).__name__}: {first[:200]}); "
-                       "delete it to start again or restore it from a copy") from None
-    if not isinstance(obj, dict) or obj.get("kind") != kind or obj.get("format_version") != FORMAT_VERSION:
-        raise RunError(f"{path} is not a fusionservo {kind} file of format_version {FORMAT_VERSION}")
-    return obj
-
-
-# ----------------------------------------------------------------------------- config
-
-
-def resolve_config(config: Mapping) -> dict:
-    """The full config: the preset's defaults overridden by ``config``, validated."""
-    unknown = sorted(set(config) - set(DEFAULTS) - set(RUNTIME_KEYS))
-    if unknown:
-        raise ValueError(f"unknown config keys {unknown}; known keys: {sorted(DEFAULTS)}")
-    preset = config.get("preset", DEFAULTS["preset"])
-    if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}; expected one of {tuple(PRESETS)}")
-    cfg = {**DEFAULTS, **PRESETS[preset], **{k: v for k, v in config.items() if k not in RUNTIME_KEYS}}
-    cfg["maps"] = parse_maps(cfg["maps"])
-    for key in ("data", "out"):
-        if not cfg[key]:
-            raise ValueError(f"config needs {key!r} (the {'dataset' if key == 'data' else 'run'} folder)")
-    # Absolute paths: the run folder can then be evaluated or resumed from any working directory.
-    for key in ("data", "out", "pretrained", "stage1_run"):
-        cfg[key] = None if cfg[key] is None else str(Path(cfg[key]).expanduser().resolve())
-    if cfg["pretrained"] is not None and not Path(cfg["pretrained"]).is_file():
-        raise FileNotFoundError(f"pretrained weights not found: {cfg['pretrained']} (a local torchvision-format "
-                                "state dict; nothing is downloaded)")
-    _check_int(cfg, "epochs", 1)
-    _check_int(cfg, "batch_size", 1)
-    _check_int(cfg, "seed", 0)
-    _check_int(cfg, "workers", 0)
-    _check_int(cfg, "norm_pairs", 1)
-    _check_int(cfg, "input_size", 1)
-    for key in ("patience", "lr_drop_period", "train_pairs_per_epoch", "val_pairs", "eval_pairs"):
-        if cfg[key] is not None:
-            _check_int(cfg, key, 1)
-    if not (isinstance(cfg["lr"], (int, float)) and cfg["lr"] > 0):
-        raise ValueError(f"lr must be > 0, got {cfg['lr']!r}")
-    if not (isinstance(cfg["weight_decay"], (int, float)) and cfg["weight_decay"] >= 0):
-        raise ValueError(f"weight_decay must be ≥ 0, got {cfg['weight_decay']!r}")
-    if (cfg["lr_drop_factor"] is None) != (cfg["lr_drop_period"] is None):
-        raise ValueError("lr_drop_factor and lr_drop_period must both be set (piecewise schedule) or both None (constant)")
-    if cfg["lr_drop_factor"] is not None and not 0 < cfg["lr_drop_factor"] <= 1:
-        raise ValueError(f"lr_drop_factor must be in (0, 1], got {cfg['lr_drop_factor']}")
-    if cfg["input_norm"] not in INPUT_NORMS:
-        raise ValueError(f"input_norm must be one of {INPUT_NORMS}, got {cfg['input_norm']!r}")
-    for key, allowed in (("device", ("auto", "cpu", "cuda")), ("amp", ("auto", "off")),
-                         ("channels_last", ("auto", "off")), ("deterministic", ("auto", "on", "off"))):
-        if cfg[key] not in allowed:
-            raise ValueError(f"{key} must be one of {allowed}, got {cfg[key]!r}")
-    if not cfg["use_images"] and not cfg["maps"]:
-        raise ValueError("use_images=False (maps alone, seed 001 Fig. 5 top) needs at least one map")
-    if cfg["stage1_run"] is not None and not (cfg["use_images"] and cfg["maps"]):
-        raise ValueError("stage1_run initializes the map channels of a network that sees images and maps")
-    return cfg
-
-
-def _check_int(cfg: dict, key: str, low: int) -> None:
-    v = cfg[key]
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
-        raise ValueError(f"{key} must be an integer ≥ {low}, got {v!r}")
-    cfg[key] = int(v)
-
-
-def parse_maps(maps: str | Sequence[str] | None) -> list[str]:
-    """Map names (``KIND`` or ``KIND@VARIANT``) from ``"none"``, ``"surf"``, ``"surf,seg"`` or a list; ``[]`` means no fusion."""
-    if maps is None:
-        return []
-    if isinstance(maps, str):
-        maps = [] if maps.strip().lower() in ("", "none") else [m.strip() for m in maps.split(",")]
-    maps = list(maps)
-    if any(not isinstance(m, str) or not m for m in maps) or len(set(maps)) != len(maps):
-        raise ValueError(f"maps must be distinct map names (KIND or KIND@VARIANT), got {maps!r}")
-    return maps
+__all__ = ["DEFAULTS", "PRESETS", "PRESET_NOTES", "RunError", "dist_env", "epoch_subset", "load_run", "open_pairs",
+           "read_run", "resolve_config", "train"]
 
 
 # ----------------------------------------------------------------------------- data
@@ -291,7 +115,7 @@ def open_pairs(cfg: Mapping, split: str, indices: np.ndarray | None = None, data
 
 
 def _map_specs(ds, kinds: Sequence[str]) -> list[dict]:
-    from .maps import load_maps
+    from ..maps import load_maps
 
     specs = []
     for kind in kinds:
@@ -299,20 +123,6 @@ def _map_specs(ds, kinds: Sequence[str]) -> list[dict]:
         specs.append({k: meta[k] for k in ("name", "kind", "params", "channels") if k in meta}
                      | ({"normalization": meta["normalization"]} if meta.get("normalization") else {}))
     return specs
-
-
-def channel_order(map_specs: Sequence[Mapping], use_images: bool = True) -> list[str]:
-    """Names of the input channels: ``I1.R … I2.B`` then ``A1.<kind>[i]…`` then ``A2.<kind>[i]…``.
-
-    I1 is the desired image and I2 the current one (:mod:`fusionservo.torch_data`); A1 are the
-    maps of I1 and A2 those of I2, each in the order of ``map_specs``.
-    """
-    names = [f"I{i}.{c}" for i in (1, 2) for c in "RGB"] if use_images else []
-    for a in (1, 2):
-        for spec in map_specs:
-            n = int(spec["channels"])
-            names += [f"A{a}.{record_name(spec)}" + (f"[{i}]" if n > 1 else "") for i in range(n)]
-    return names
 
 
 def _dataset_record(ds) -> dict:
@@ -357,41 +167,6 @@ def epoch_subset(n: int, per_epoch: int | None, seed: int, epoch: int) -> np.nda
     if per_epoch is None or per_epoch >= n:
         return None
     return np.sort(np.random.default_rng([seed, epoch, 1]).choice(n, per_epoch, replace=False))
-
-
-# ----------------------------------------------------------------------------- model
-
-
-def model_from_derived(cfg: Mapping, derived: Mapping, pretrained: str | None = None) -> FusionNet:
-    """The network a run trains (weights random or from ``pretrained``; buffers at identity)."""
-    return build(cfg["arch"], derived["in_channels"], pretrained, cfg["input_size"], derived["rgb_images"], cfg["dropout"])
-
-
-def read_run(run: str | os.PathLike) -> dict:
-    """The parsed ``config.json`` of a run folder, with clear errors for a missing or foreign folder."""
-    run = Path(run)
-    if not run.is_dir():
-        raise FileNotFoundError(f"run folder not found: {run}")
-    path = run / "config.json"
-    meta = read_json(path, f"{run} is not a training run: config.json not found", RunError)
-    if meta.get("kind") != "fusionservo-run" or meta.get("format_version") != FORMAT_VERSION:
-        raise RunError(f"{path} is not a fusionservo run of format_version {FORMAT_VERSION}")
-    return meta
-
-
-def load_run(run: str | os.PathLike, which: str = "best") -> tuple[dict, FusionNet]:
-    """``(config.json contents, network in eval mode)`` of a run; ``which``: ``best`` or ``last``."""
-    meta = read_run(run)
-    path = Path(run) / ("best.pt" if which == "best" else "checkpoint.pt")
-    if not path.is_file():
-        raise FileNotFoundError(f"{run} has no {path.name} yet: train it for at least one epoch")
-    state = load_pt(path, "model" if which == "best" else "checkpoint")
-    model = model_from_derived(meta["config"], meta["derived"])
-    try:
-        model.load_state_dict(state["model"], strict=True)
-    except RuntimeError as e:
-        raise RunError(f"{path} does not fit the network in {run}/config.json: {' '.join(str(e).split())[:300]}") from None
-    return meta, model.eval()
 
 
 # ----------------------------------------------------------------------------- distributed
@@ -485,14 +260,6 @@ def _decay_groups(model: nn.Module, weight_decay: float) -> list[dict]:
     rest = [p for p in model.parameters() if p.ndim <= 1]
     return [{"params": decay, "weight_decay": weight_decay}, {"params": rest, "weight_decay": 0.0}]
 
-
-def _write_metrics(run: Path, history: Sequence[Mapping]) -> None:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["epoch", "train_loss", "val_loss", "lr", "time"])
-    for h in history:
-        w.writerow([h["epoch"], f"{h['train_loss']:.8g}", f"{h['val_loss']:.8g}", f"{h['lr']:.8g}", f"{h['time']:.3f}"])
-    write_text_atomic(run / "metrics.csv", buf.getvalue())
 
 
 @torch.no_grad()
@@ -598,6 +365,8 @@ def _train(cfg: dict, run: Path, state: dict | None, resume: bool, progress: boo
     n_val = len(ds.pairs("val"))
     val_data = open_pairs(cfg, "val", indices=np.arange(min(cfg["val_pairs"] or n_val, n_val)), dataset=ds)
     per_epoch = min(cfg["train_pairs_per_epoch"] or len(train_data), len(train_data))
+    if cfg["train_source"] == "fresh":  # rendered anew: not bounded by the stored split
+        per_epoch = cfg["train_pairs_per_epoch"]
     global_batch = cfg["batch_size"] * world
     if per_epoch < global_batch:
         raise RunError(f"{per_epoch} training pairs per epoch are fewer than one global batch of {global_batch} "
@@ -621,20 +390,22 @@ def _train(cfg: dict, run: Path, state: dict | None, resume: bool, progress: boo
             "enabled": cfg["standardize_labels"], "mean": lab_mean, "std": lab_std, "from": "training split, all pairs",
             "inverted_at_inference": "FusionNet.forward returns backbone(x)·label_std + label_mean (buffers in every "
                                      "state dict and export), so outputs are in m/s and rad/s"}
-    channels_last = cfg["channels_last"] == "auto" and use_cuda
+    channels_last = cfg["channels_last"] == "on" or (cfg["channels_last"] == "auto" and use_cuda)
     model = model.to(device)
     if channels_last:
         model = model.to(memory_format=torch.channels_last)
     # The fused kernel: one pass over the parameters (10× faster than the per-tensor loop on CPU).
     optimizer = torch.optim.Adam(_decay_groups(model, cfg["weight_decay"]), lr=cfg["lr"], fused=True)
     scheduler = torch.optim.lr_scheduler.StepLR(optimizer, cfg["lr_drop_period"] or 1, cfg["lr_drop_factor"] or 1.0)
-    amp_dtype = None
+    amp_dtype = torch.bfloat16 if cfg["amp"] == "bf16" else None
     if cfg["amp"] == "auto" and use_cuda:
         amp_dtype = torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
     scaler = torch.amp.GradScaler("cuda", enabled=amp_dtype == torch.float16)
 
     def autocast():
-        return torch.autocast("cuda", dtype=amp_dtype) if amp_dtype is not None else contextlib.nullcontext()
+        if amp_dtype is None:
+            return contextlib.nullcontext()
+        return torch.autocast("cuda" if use_cuda else "cpu", dtype=amp_dtype)
 
     start, best, best_epoch, bad, history, stop_reason = 0, math.inf, None, 0, [], None
     if state is not None:
@@ -656,7 +427,8 @@ def _train(cfg: dict, run: Path, state: dict | None, resume: bool, progress: boo
         "deterministic": deterministic,
         "seeds": {"torch, numpy, random before building the network": cfg["seed"],
                   "torch after setup (dropout)": f"seed + rank = {cfg['seed']} + rank",
-                  "training pairs of each epoch": "numpy default_rng([seed, epoch, 1])",
+                  "training pairs of each epoch": ("numpy default_rng([seed, epoch, 3]): fresh poses (data.fresh_pairs)"
+                                                   if cfg["train_source"] == "fresh" else "numpy default_rng([seed, epoch, 1])"),
                   "order within an epoch": "DistributedSampler(seed=seed).set_epoch(epoch)"},
         "loss": "RMSE over the batch and the 6 channels of the standardized twist",
         "losses_in_metrics_csv": "train_loss: mean batch RMSE; val_loss: RMSE over the validation pairs; standardized units",
@@ -672,14 +444,29 @@ def _train(cfg: dict, run: Path, state: dict | None, resume: bool, progress: boo
     if state is not None and state["finished"] and (stop_reason or start >= cfg["epochs"]):
         return run
 
+    fresh = None
+    if cfg["train_source"] == "fresh":
+        from ..data.fresh_pairs import DEFAULT_SCALES, FreshPairs
+        from ..data.sampler import PoseSampler
+
+        scene, base = ds.scene(), PoseSampler.from_dict(ds.meta["sampler"])
+        lam = ds.lam if cfg["lam"] is None else cfg["lam"]
+        scales = DEFAULT_SCALES if cfg["fresh_scales"] is None else cfg["fresh_scales"]
+
+        def fresh(epoch: int) -> FreshPairs:
+            return FreshPairs(scene, base, per_epoch, cfg["seed"], epoch, lam, derived["map_specs"], scales)
+
     t_train, n_seen = 0.0, 0
     for epoch in range(start, cfg["epochs"]):
         if stop_reason:
             break
         t0 = time.perf_counter()
-        idx = epoch_subset(len(train_data), cfg["train_pairs_per_epoch"], cfg["seed"], epoch)
-        subset = train_data if idx is None else Subset(train_data, idx)
-        sampler = DistributedSampler(subset, num_replicas=world, rank=rank, shuffle=True, seed=cfg["seed"])
+        if fresh is not None:
+            subset = fresh(epoch)  # already in random order; read in order so each rendered chunk is used whole
+        else:
+            idx = epoch_subset(len(train_data), cfg["train_pairs_per_epoch"], cfg["seed"], epoch)
+            subset = train_data if idx is None else Subset(train_data, idx)
+        sampler = DistributedSampler(subset, num_replicas=world, rank=rank, shuffle=fresh is None, seed=cfg["seed"])
         sampler.set_epoch(epoch)
         loader = DataLoader(subset, batch_size=cfg["batch_size"], sampler=sampler, num_workers=cfg["workers"],
                             pin_memory=use_cuda, drop_last=True)
@@ -732,7 +519,7 @@ def _train(cfg: dict, run: Path, state: dict | None, resume: bool, progress: boo
                          "best_val": best, "best_epoch": best_epoch, "bad_epochs": bad, "history": history,
                          "finished": finished, "stop_reason": stop_reason or ("epochs" if finished else None),
                          "world_size": world}, run / "checkpoint.pt")
-            _write_metrics(run, history)
+            write_metrics(run, history)
             if progress:
                 tqdm.write(f"epoch {epoch + 1}: train {history[-1]['train_loss']:.4f} val {val:.4f} "
                            f"lr {lr:.2g} {history[-1]['time']:.1f}s{' *' if improved else ''}", file=sys.stderr)
@@ -752,11 +539,11 @@ def _train(cfg: dict, run: Path, state: dict | None, resume: bool, progress: boo
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m fusionservo.train CONFIG.json [--resume]``: the entry point for ``torchrun``."""
+    """``python -m fusionservo.learn.train CONFIG.json [--resume]``: the entry point for ``torchrun``."""
     import argparse
 
-    ap = argparse.ArgumentParser(prog="python -m fusionservo.train", description="Train from a JSON config (works under torchrun).")
-    ap.add_argument("config", help="JSON file with the config dict (see fusionservo.train.DEFAULTS)")
+    ap = argparse.ArgumentParser(prog="python -m fusionservo.learn.train", description="Train from a JSON config (works under torchrun).")
+    ap.add_argument("config", help="JSON file with the config dict (see fusionservo.learn.config.DEFAULTS)")
     ap.add_argument("--resume", action="store_true", help="continue the run from its last checkpoint")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
     args = ap.parse_args(argv)

@@ -7,9 +7,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from .servo import EpisodeResult
+if TYPE_CHECKING:  # report draws episodes; servo writes reports with it, so no runtime import
+    from .servo import EpisodeResult
 
 CHANNELS = ("vx (m/s)", "vy (m/s)", "vz (m/s)", "ωx (rad/s)", "ωy (rad/s)", "ωz (rad/s)")
 

@@ -1,0 +1,151 @@
+"""Shared plumbing: input checks with clear messages, JSON reading, and files and folders written
+atomically (a reader never sees half a file, a crash never leaves one under the final name)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import uuid
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+
+def as_float_array(x: object, name: str) -> np.ndarray:
+    """``x`` as a float64 array, rejecting non-numeric dtypes and NaN or infinite entries."""
+    a = np.asarray(x)
+    if a.dtype == object or not (np.issubdtype(a.dtype, np.number) or a.dtype == np.bool_):
+        raise ValueError(f"{name} must be a numeric array, got dtype {a.dtype}")
+    if np.iscomplexobj(a):
+        raise ValueError(f"{name} must be real, got dtype {a.dtype}")
+    a = a.astype(np.float64, copy=False)
+    if not np.isfinite(a).all():
+        bad = np.argwhere(~np.isfinite(a))[0]
+        raise ValueError(f"{name} must be finite, got {a[tuple(bad)]} at index {tuple(int(i) for i in bad)}")
+    return a
+
+
+def split_trailing(a: np.ndarray, trailing: Sequence[tuple[int, ...]], name: str) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """Splits ``a.shape`` into (leading batch shape, trailing item shape), the latter one of ``trailing``."""
+    for t in trailing:
+        if a.ndim >= len(t) and a.shape[a.ndim - len(t):] == t:
+            return a.shape[: a.ndim - len(t)], t
+    wanted = " or ".join("(..., " + ", ".join(map(str, t)) + ")" for t in trailing)
+    raise ValueError(f"{name} must have shape {wanted}, got {a.shape}")
+
+
+def batch(arrays: Sequence[tuple[object, Sequence[tuple[int, ...]], str]]) -> tuple[tuple[int, ...], list[np.ndarray]]:
+    """Validates several batched inputs and broadcasts their leading dimensions together.
+
+    Each entry is ``(value, allowed trailing shapes, name)``. Returns the common leading shape and
+    each input as a C-contiguous float64 array of shape ``(N, prod(trailing))``.
+    """
+    parsed = []
+    for value, trailing, name in arrays:
+        a = as_float_array(value, name)
+        lead, item = split_trailing(a, trailing, name)
+        parsed.append((a, lead, item, name))
+    try:
+        lead = np.broadcast_shapes(*(p[1] for p in parsed))
+    except ValueError:
+        shapes = ", ".join(f"{name} {a.shape}" for a, _, _, name in parsed)
+        raise ValueError(f"batch dimensions do not broadcast: {shapes}") from None
+    flat = [
+        np.ascontiguousarray(np.broadcast_to(a, lead + item).reshape(-1, int(np.prod(item)) if item else 1))
+        for a, _, item, _ in parsed
+    ]
+    return lead, flat
+
+
+def positive(value: float, name: str) -> float:
+    """``value`` as a finite float > 0."""
+    v = float(value)
+    if not (np.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    return v
+
+
+def check_rgb(image: object, what: str = "image") -> np.ndarray:
+    """``image`` as a C-contiguous non-empty H×W×3 uint8 array, else a ``ValueError`` saying what it is."""
+    a = np.asarray(image)
+    if a.ndim != 3 or a.shape[2] != 3 or a.dtype != np.uint8:
+        hint = ""
+        if a.ndim == 2 or (a.ndim == 3 and a.shape[2] == 1):
+            hint = " (it must be RGB, not a grayscale image)"
+        elif a.ndim == 3 and a.shape[2] == 4:
+            hint = " (it must be RGB, not RGBA: drop or composite the alpha channel)"
+        raise ValueError(f"{what} must be H×W×3 uint8, got shape {a.shape} dtype {a.dtype}{hint}")
+    if a.shape[0] == 0 or a.shape[1] == 0:
+        raise ValueError(f"{what} must be non-empty, got shape {a.shape}")
+    return np.ascontiguousarray(a)
+
+
+def rgb_to_grey(rgb: object, what: str = "image") -> np.ndarray:
+    """H×W×3 uint8 RGB → H×W uint8 grey, ITU-R BT.601 luma (``cv2.cvtColor(…, COLOR_RGB2GRAY)``,
+    as MATLAB's ``rgb2gray``: seed 001 Alg. 1, step 1)."""
+    import cv2
+
+    return cv2.cvtColor(check_rgb(rgb, what), cv2.COLOR_RGB2GRAY)
+
+
+def read_json(path, missing: str, invalid: type[Exception] = ValueError):
+    """The JSON document at ``path``: ``FileNotFoundError(missing)`` if absent, ``invalid`` if not JSON."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(missing)
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise invalid(f"{path} is not valid JSON: {e}") from None
+
+
+@contextmanager
+def staged_folder(out: Path) -> Iterator[Path]:
+    """Yields an empty hidden folder beside ``out``; on success it replaces ``out``, on any error
+    (or interruption) it is removed. Leftovers of killed runs (``.NAME.partial-*``) are cleared
+    first, so a half-written folder never carries the final name."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    for stale in out.parent.glob(f".{out.name}.partial-*"):
+        shutil.rmtree(stale, ignore_errors=True)
+    tmp = out.parent / f".{out.name}.partial-{uuid.uuid4().hex[:8]}"
+    tmp.mkdir()
+    try:
+        yield tmp
+        if out.exists():
+            trash = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
+            out.rename(trash)
+            tmp.rename(out)
+            shutil.rmtree(trash)
+        else:
+            tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
+    """Writes ``data`` to ``path`` through a hidden temporary file, fsync and ``os.replace``."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> None:
+    """Text version of :func:`write_bytes_atomic` (UTF-8)."""
+    write_bytes_atomic(path, text.encode())
+
+
+def write_json_atomic(path: str | os.PathLike, obj: object, default=None) -> None:
+    """JSON version of :func:`write_bytes_atomic`, indented, with a final newline."""
+    write_text_atomic(path, json.dumps(obj, indent=2, default=default) + "\n")

@@ -1,0 +1,7 @@
+"""``python -m fusionservo.cli``: the same as the ``fusionservo`` command."""
+
+import sys
+
+from . import main
+
+sys.exit(main())

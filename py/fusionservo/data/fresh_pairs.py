@@ -1,0 +1,81 @@
+"""Training pairs rendered on the fly: fresh pose pairs every epoch instead of a fixed image set.
+
+Each pair ``k`` of an epoch has a desired pose ``wTc* = wTc_ref · T(δ*)`` with ``δ*`` from the
+dataset's sampler (seed 000 §3) and a current pose ``wTc = wTc* · T(s·δ)``, where ``δ`` is a
+fresh draw of the same sampler and ``s`` a scale drawn from ``scales`` (``0`` gives a
+zero-displacement pair, small scales the fine-pose set of Bateux et al. 2018, scales > 1 the wide
+starts the loop meets). The label is the project's label law (CONVENTIONS.md) from current to
+desired, as for stored pairs. Views are rendered by the same Rust renderer as the dataset and the
+loop, ``chunk`` pairs per call; maps are computed with the trained map specs, as at serving time.
+Everything is a function of ``(seed, epoch)``: the same seed gives the same pairs. Read the pairs
+in order (a shuffled sampler would render a chunk per item): their order is random already.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset as TorchDataset
+
+from .. import geometry as g
+from ..maps.stack import stack_input
+from .sampler import PoseSampler
+from .scene import Scene
+
+#: Default displacement scales (×σ of the sampler) of the current pose from the desired one.
+DEFAULT_SCALES = (0.0, 0.1, 0.3, 1.0, 1.0, 2.0, 3.0)
+
+
+class FreshPairs(TorchDataset):
+    """``n`` freshly rendered ``(C×H×W float32 input, (6,) float32 label)`` pairs of one epoch."""
+
+    def __init__(self, scene: Scene, sampler: PoseSampler, n: int, seed: int, epoch: int, lam: float,
+                 map_specs: Sequence[Mapping] = (), scales: Sequence[float] = DEFAULT_SCALES, chunk: int = 64):
+        if n < 1 or chunk < 1:
+            raise ValueError(f"n and chunk must be ≥ 1, got n={n}, chunk={chunk}")
+        scales = np.asarray(scales, float)
+        if scales.ndim != 1 or len(scales) == 0 or not np.isfinite(scales).all() or (scales < 0).any():
+            raise ValueError(f"scales must be a non-empty list of finite numbers ≥ 0, got {list(scales)}")
+        self.scene, self.map_specs, self.chunk = scene, list(map_specs), int(chunk)
+        rng = np.random.default_rng([seed, epoch, 3])
+        ref = g.pose_to_matrix(scene.reference_pose)
+        desired = ref @ g.pose_to_matrix(sampler.perturbations(n, rng))
+        delta = sampler.perturbations(n, rng) * rng.choice(scales, n)[:, None]
+        current = desired @ g.pose_to_matrix(delta)
+        self.desired, self.current = desired, current
+        self.labels = g.label_velocity(current, desired, lam).astype(np.float32)
+        self.channels = 6 + 2 * sum(int(s["channels"]) for s in self.map_specs)
+        self._cached: tuple[int, np.ndarray] | None = None
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+    def _maps(self, images: np.ndarray) -> list[np.ndarray]:
+        from ..maps import MapSpec
+        from ..maps.moments import MomentNormalization
+        from ..maps.store import finish
+
+        out = []
+        for spec in self.map_specs:
+            norm = MomentNormalization.from_dict(spec["normalization"]) if spec.get("normalization") else None
+            out.append(finish(MapSpec(spec["kind"], spec["params"]).compute(images), norm))
+        return out
+
+    def _chunk(self, c: int) -> np.ndarray:
+        if self._cached is None or self._cached[0] != c:
+            sl = slice(c * self.chunk, min((c + 1) * self.chunk, len(self)))
+            views = self.scene.render(np.vstack([self.desired[sl], self.current[sl]]))
+            m = len(views) // 2
+            maps = self._maps(views)
+            x = np.stack([stack_input(views[i], views[m + i], [a[i] for a in maps], [a[m + i] for a in maps])
+                          for i in range(m)])
+            self._cached = (c, x)
+        return self._cached[1]
+
+    def __getitem__(self, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+        if not 0 <= k < len(self):
+            raise IndexError(f"pair {k} out of range for {len(self)} pairs")
+        x = self._chunk(k // self.chunk)[k % self.chunk]
+        return torch.from_numpy(x).float().div_(255.0), torch.from_numpy(self.labels[k])
