@@ -42,14 +42,12 @@ impl Controller for PyController<'_> {
     }
 
     fn command(&mut self, obs: &Observation<'_>) -> Result<Vec6, String> {
-        if self.desired.is_none() {
-            self.desired = Some(self.image(obs, obs.desired_image)?);
-        }
+        let desired = match &self.desired {
+            Some(d) => d.clone(),
+            None => self.desired.insert(self.image(obs, obs.desired_image)?).clone(),
+        };
         let current = self.image(obs, obs.image)?;
-        let out = self
-            .callable
-            .call1((current, self.desired.as_ref().expect("set above")))
-            .map_err(|e| format!("policy raised: {e}"))?;
+        let out = self.callable.call1((current, desired)).map_err(|e| format!("policy raised: {e}"))?;
         let v: Vec<f64> = out
             .call_method0("__array__")
             .and_then(|a| a.call_method1("reshape", (-1,)))
