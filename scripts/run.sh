@@ -2,7 +2,7 @@
 # One entry point for a fresh machine: creates the virtual environment (outside the clone, so it
 # is built once), installs the Python dependencies, builds the wheel, then runs
 #   demo [ARGS]  the main job, `fusionservo demo` on the embedded default scene
-#   test [ARGS]  every test: cargo test of the Rust crates, then pytest (ARGS go to pytest)
+#   test [ARGS]  lint (clippy, ruff), every test: cargo test of the Rust crates, then pytest (ARGS go to pytest)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -29,5 +29,8 @@ maturin develop --release --extras test -q
 if [ "$mode" = demo ]; then
   exec fusionservo demo "$@"
 fi
+# Lint first: a warning fails the run (clippy on every target, ruff on the Python tree).
+cargo clippy --workspace --all-targets -q -- -D warnings
+ruff check py tests bench
 cargo test --workspace --exclude fusionservo-py -q
 python -m pytest "$@"

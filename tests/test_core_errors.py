@@ -96,6 +96,7 @@ CASES = {
     "ur5_jacobian": (lambda f: f(np.zeros((1, 6))), [lambda f: f(np.zeros((1, 7))), lambda f: f(np.zeros(6))]),
     "loop_defaults": (lambda f: f(), []),
     "oracle_names": (lambda f: f(), []),
+    "log_file_stem": (lambda f: f("runs/a b/model.onnx"), []),
     "aggregate_episodes": (lambda f: f([METRICS, json.dumps(METRICS)]),
                            [lambda f: f([]), lambda f: f([{k: v for k, v in METRICS.items() if k != "steps"}]),
                             lambda f: f([{**METRICS, "stop_reason": "bored"}]), lambda f: f([3]), lambda f: f(METRICS),

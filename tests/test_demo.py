@@ -7,7 +7,6 @@ import json
 import numpy as np
 import pytest
 
-from fusionservo import free_camera
 from fusionservo.cli import main
 from fusionservo.demo import label_law_check
 from fusionservo.loop.scenarios import SEED000_ONLINE
@@ -29,10 +28,20 @@ def test_label_law_stage(tmp_path):
 
 
 def test_quick_demo_writes_the_whole_report(tmp_path, capsys):
-    assert main(["demo", "--quick", "--quiet", "--out", str(tmp_path)]) == 0
+    """On a user's own photograph (a file): the pipeline is the one the default scene runs."""
+    import cv2
+    import skimage.data
+
+    photo = tmp_path / "my photo.png"
+    cv2.imwrite(str(photo), cv2.cvtColor(skimage.data.chelsea(), cv2.COLOR_RGB2BGR))
+    tmp_path = tmp_path / "report"
+    assert main(["demo", "--quick", "--quiet", "--scene", str(photo), "--out", str(tmp_path)]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["scene"] == str(photo)
     assert set(summary["offline"]) == {"no-fusion", "surf"}
-    assert set(summary["servo"]["sampled"]) == {"pbvs", "policy-no-fusion", "policy-surf"}
+    assert set(summary["servo"]["sampled"]) == {"pbvs", "photometric", "policy-no-fusion", "policy-surf", "coarse-to-fine"}
+    for agg in summary["servo"].values():
+        assert {"success_rate", "strict_success_rate", "median_final_translation_error_m"} <= set(next(iter(agg.values())))
     assert (tmp_path / "runs" / "surf" / "export" / "model.onnx").is_file()
     assert (tmp_path / "data" / "maps" / "surf" / "maps.npy").is_file()
     index = (tmp_path / "index.md").read_text()
@@ -40,11 +49,6 @@ def test_quick_demo_writes_the_whole_report(tmp_path, capsys):
     for fig in ("label_law.png", "servo-sampled/pixel_mse.png", "servo-online/montage.png"):
         assert (tmp_path / fig).is_file()
     assert "report written to" in capsys.readouterr().out
-
-
-def test_free_camera_rejects_unknown_law():
-    with pytest.raises(ValueError, match="law must be one of"):
-        free_camera.run(np.zeros(6), np.zeros(6), law="nope")
 
 
 def test_label_law_stage_rejects_bad_timing(tmp_path):

@@ -107,4 +107,4 @@ def test_policy_errors_exit_2_and_write_nothing(binary, policy, tmp_path):
     assert not (tmp_path / "out").exists()
 
     wrong = run_binary(binary, {**base, "controller": "model.h5"}, tmp_path)
-    assert wrong.returncode == 2 and 'expected "pbvs", "label", "ibvs" or a .onnx / .pt policy file' in wrong.stderr
+    assert wrong.returncode == 2 and 'expected "pbvs", "label", "label-printed", "ibvs" or a .onnx / .pt policy file' in wrong.stderr

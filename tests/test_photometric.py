@@ -166,3 +166,33 @@ class TestCoarseToFine:
             CoarseToFine(servo, lambda c, d: np.zeros(6))
         with pytest.raises(ValueError, match="callables"):
             CoarseToFine("pbvs", servo)
+
+
+class TestByName:
+    """``fusionservo servo --controller photometric | coarse-to-fine:POLICY`` (load_controller)."""
+
+    def test_photometric_needs_the_scene(self, scene: Scene):
+        from fusionservo.loop.servo import load_controller
+
+        with pytest.raises(ValueError, match="needs the scene"):
+            load_controller("photometric")
+        assert isinstance(load_controller("photometric", scene), PhotometricServo)
+        with pytest.raises(ValueError, match="coarse stage must be a .onnx/.pt policy"):
+            load_controller("coarse-to-fine:pbvs", scene)
+        with pytest.raises(FileNotFoundError):
+            load_controller("coarse-to-fine:missing.onnx", scene)
+
+    def test_episodes_start_coarse_and_report_their_stages(self, scene: Scene, servo: PhotometricServo):
+        calls = []
+
+        def coarse(current, desired):
+            calls.append(1)
+            return np.zeros(6)
+
+        # The camera starts a few mm off: below τ_in at once, so every command is the fine stage's …
+        ctf = CoarseToFine(coarse, servo)
+        start = g.pose_to_matrix(scene.reference_pose) @ g.pose_to_matrix([0.002, 0, 0, 0, 0, 0])
+        results = run_episodes(scene, ctf, np.stack([start, start]), settings=LoopSettings(robot="free", max_steps=5))
+        for r in results:  # … in each episode afresh (reset between episodes)
+            assert r.extra == {"switches": 1, "coarse_steps": 0, "fine_steps": 5, "first_fine_step": 0}
+        assert not calls

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import uuid
 from collections.abc import Iterator, Sequence
@@ -12,6 +13,10 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+
+
+#: A name that is safe as a folder name: letters, digits and ``- _ . +``, not first (map variants, ablation configs).
+SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
 
 
 def as_float_array(x: object, name: str) -> np.ndarray:

@@ -1,14 +1,16 @@
-"""``fusionservo demo``: the whole pipeline on the embedded default scene, one report folder.
+"""``fusionservo demo``: the whole pipeline on one photograph, one report folder.
 
-1. the label-law check on a free-flying camera (seed 000 Alg. 3 as printed diverges, the
-   corrected law converges like PBVS);
-2. ``generate``: 600 views of ``builtin:coffee`` at 227×227 (seed 000 §3);
+1. the label-law check on the Rust loop's free-flying camera (seed 000 Alg. 3 as printed
+   diverges, the corrected law converges like PBVS);
+2. ``generate``: 600 views of the scene (default ``builtin:coffee``) at 227×227 (seed 000 §3);
 3. ``maps``: SURF point maps of every image;
-4. ``train``: short CPU trainings of the no-fusion and the SURF-fusion ResNet-18;
+4. ``train``: the no-fusion and the SURF-fusion policy, the ``servo`` preset (fresh pose pairs
+   rendered on the fly, ``resnet18-half``) cut to the budget's ``train`` keys;
 5. ``evaluate``: the offline per-channel MSE tables (seed 000 Table 2 units) on test pairs;
 6. ``export``: both networks to ONNX;
-7. ``servo``: closed-loop episodes of PBVS and both policies on the UR5 from held-out starts,
-   and seed 000's online scenario;
+7. ``servo``: closed-loop episodes on the UR5 from held-out starts and from seed 000's online
+   scenario: PBVS (ground truth), photometric servoing alone, both policies alone, and
+   coarse-to-fine (the no-fusion policy, then photometric servoing);
 8. ``REPORT/index.md`` with every table and figure.
 
 The default budget fits ≈ 15 minutes on a 2-core machine; ``quick=True`` shrinks every stage
@@ -24,29 +26,32 @@ from pathlib import Path
 
 import numpy as np
 
-from . import free_camera
 from ._io import write_json_atomic
 from .loop.scenarios import SEED000_ONLINE
 
 
 @dataclass(frozen=True)
 class DemoBudget:
-    """How big each stage of the demo is."""
+    """How big each stage of the demo is: the ``servo`` preset cut to ``train`` (said in the report)."""
 
     n_images: int = 600
     size: int = 227
-    train: tuple = (("epochs", 4), ("train_pairs_per_epoch", 1000), ("val_pairs", 200), ("eval_pairs", 1000))
+    train: tuple = (("epochs", 3), ("train_pairs_per_epoch", 4000), ("lr_drop_period", 2), ("val_pairs", 200),
+                    ("eval_pairs", 1000))
     episodes: int = 10
-    max_steps: int = 250
-    pbvs_episodes: int = 50
+    max_steps: int = 500
 
 
 QUICK = DemoBudget(n_images=12, size=48, train=(("epochs", 1), ("train_pairs_per_epoch", 32), ("val_pairs", 16),
                                                ("eval_pairs", 32), ("input_size", 32), ("batch_size", 8), ("norm_pairs", 16)),
-                   episodes=2, max_steps=15, pbvs_episodes=3)
+                   episodes=2, max_steps=15)
 
 
-def _plot_free_camera(trajectories: list[free_camera.Trajectory], out: Path) -> list[str]:
+#: The laws of the label-law check, by loop controller name.
+LAWS = ("pbvs", "label", "label-printed")
+
+
+def _plot_free_camera(runs: dict, lam: float, out: Path) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -55,10 +60,10 @@ def _plot_free_camera(trajectories: list[free_camera.Trajectory], out: Path) -> 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
     # PBVS and the label law have the same error norms: dashes keep both lines visible.
     styles = {"pbvs": dict(ls="--", lw=2.5), "label": dict(ls="-", lw=1.2)}
-    for tr in trajectories:
-        style = styles.get(tr.law, {})
-        axes[0].semilogy(tr.time, tr.translation_error, label=f"{tr.law} (λ={tr.lam})", **style)
-        axes[1].semilogy(tr.time, np.maximum(tr.rotation_error, 1e-16), label=f"{tr.law} (λ={tr.lam})", **style)
+    for law, r in runs.items():
+        style = styles.get(law, {})
+        axes[0].semilogy(r.time, r.translation_error, label=f"{law} (λ={lam})", **style)
+        axes[1].semilogy(r.time, np.maximum(r.rotation_error, 1e-16), label=f"{law} (λ={lam})", **style)
     axes[0].set(xlabel="time (s)", ylabel="translation error (m)", title="‖t‖ of cTc*")
     axes[1].set(xlabel="time (s)", ylabel="rotation error (rad)", title="θ of cRc*")
     for ax in axes:
@@ -70,21 +75,34 @@ def _plot_free_camera(trajectories: list[free_camera.Trajectory], out: Path) -> 
     return ["label_law.png"]
 
 
-def label_law_check(out: Path, lam: float = 0.25, dt: float = 0.04, duration: float = 30.0) -> dict:
-    """Stage 1: the free camera under PBVS, the corrected label law and the law as printed."""
+def label_law_check(out: Path, lam: float = 0.25, dt: float = 0.04, duration: float = 30.0, scene=None) -> dict:
+    """Stage 1: the free camera of the Rust loop under PBVS, the corrected label law and the law as
+    printed, from seed 000's online displacement applied to ``scene`` (default ``builtin:coffee``).
+    An episode stops as ``diverged`` once its translation error exceeds 10× the initial one."""
+    from .data.scene import Scene
+    from .loop.scenarios import relative_start
+    from .loop.servo import LoopSettings, run_episodes
+
     if not (dt > 0 and duration >= dt):
         raise ValueError(f"need dt > 0 and duration ≥ dt, got dt={dt}, duration={duration}")
-    initial, desired = SEED000_ONLINE.poses()
-    steps = int(round(duration / dt))
-    trajectories = [free_camera.run(initial, desired, law, lam, dt, steps) for law in ("pbvs", "label", "label-printed")]
+    scene = scene or Scene.load()
+    start = relative_start(SEED000_ONLINE, scene.reference_pose)
+    settings = LoopSettings(robot="free", dt=dt, max_steps=int(round(duration / dt)), converge_twist=0.0, diverge_factor=10.0)
+    runs = {law: run_episodes(scene, law, start[None], lam=lam, settings=settings)[0] for law in LAWS}
+    every = max(1, int(round(5.0 / dt)))
     return {
-        "runs": [tr.summary() for tr in trajectories],
-        "error_decay": {
-            tr.law: [{"t_s": float(tr.time[i]), "translation_m": float(tr.translation_error[i]),
-                      "rotation_rad": float(tr.rotation_error[i])} for i in range(0, len(tr.time), max(1, int(round(5.0 / dt))))]
-            for tr in trajectories
-        },
-        "figures": _plot_free_camera(trajectories, out),
+        "runs": [{"law": law, "lambda": lam, "dt": dt, "steps": int(len(r.time) - 1), "stop_reason": r.stop_reason,
+                  "initial_translation_error_m": float(r.translation_error[0]),
+                  "initial_rotation_error_rad": float(r.rotation_error[0]),
+                  "final_translation_error_m": float(r.translation_error[-1]),
+                  "final_rotation_error_rad": float(r.rotation_error[-1]),
+                  # Distance travelled by the camera centre: PBVS's straight line is the shortest.
+                  "path_length_m": float(np.linalg.norm(np.diff(r.poses[:, :3, 3], axis=0), axis=1).sum())}
+                 for law, r in runs.items()],
+        "error_decay": {law: [{"t_s": float(r.time[i]), "translation_m": float(r.translation_error[i]),
+                               "rotation_rad": float(r.rotation_error[i])} for i in range(0, len(r.time), every)]
+                        for law, r in runs.items()},
+        "figures": _plot_free_camera(runs, lam, out),
     }
 
 
@@ -103,41 +121,50 @@ def _table(rows: list[list], header: list[str]) -> str:
     return "\n".join(lines)
 
 
-def run_demo(out: str | os.PathLike = "runs/demo", quick: bool = False, progress: bool = True) -> dict:
-    """Runs the pipeline into the report folder ``out``; returns (and writes) ``summary.json``."""
+def run_demo(out: str | os.PathLike = "runs/demo", quick: bool = False, progress: bool = True,
+             scene: str = "builtin:coffee") -> dict:
+    """Runs the pipeline on ``scene`` (``builtin:NAME`` or an image file) into the report folder
+    ``out``; returns (and writes) ``summary.json``."""
     from .data.dataset import generate
+    from .data.scene import Scene
     from .learn.evaluate import evaluate
     from .learn.export import export
+    from .learn.train import train
+    from .loop.coarse_to_fine import CoarseToFine
+    from .loop.photometric import PhotometricServo
+    from .loop.servo import LoopSettings, PolicyController, run_servo
     from .maps import MapSpec, compute_maps
     from .policy import load_policy
-    from .data.scene import Scene
-    from .loop.servo import LoopSettings, PolicyController, run_servo
-    from .learn.train import train
 
     budget = QUICK if quick else DemoBudget()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     log: list[dict] = []
-    law = _stage("label-law check (free camera)", log, label_law_check, out, duration=2.0 if quick else 30.0)
-    scene = Scene.load("builtin:coffee", budget.size)
-    ds = _stage("generate", log, generate, out / "data", scene, n=budget.n_images, seed=0, progress=progress)
+    the_scene = Scene.load(scene, budget.size)
+    law = _stage("label-law check (free camera)", log, label_law_check, out, duration=2.0 if quick else 30.0,
+                 scene=the_scene)
+    ds = _stage("generate", log, generate, out / "data", the_scene, n=budget.n_images, seed=0, progress=progress)
     _stage("maps surf", log, compute_maps, ds, MapSpec("surf"), progress=progress)
     models, offline = {}, {}
     for name, maps in (("no-fusion", []), ("surf", ["surf"])):
-        cfg = {"data": str(ds.root), "out": str(out / "runs" / name), "preset": "cpu", "maps": maps, "seed": 0,
+        cfg = {"data": str(ds.root), "out": str(out / "runs" / name), "preset": "servo", "maps": maps, "seed": 0,
                "progress": progress, "resume": (out / "runs" / name / "checkpoint.pt").exists(), **dict(budget.train)}
         run = _stage(f"train {name}", log, train, cfg)
         offline[name] = _stage(f"evaluate {name}", log, evaluate, run, "test", progress=progress)
         models[name] = _stage(f"export {name}", log, export, run, "onnx")
-    controllers = [PolicyController(load_policy(models[n]), f"policy-{n}") for n in models]
+    policies = {n: PolicyController(load_policy(models[n]), f"policy-{n}") for n in models}
+    photometric = PhotometricServo.for_scene(the_scene)
+    controllers = ["pbvs", photometric, *policies.values(),
+                   CoarseToFine(policies["no-fusion"], photometric, name="coarse-to-fine")]
     settings = LoopSettings(max_steps=budget.max_steps)
     servo_runs = {
-        "sampled": _stage("servo sampled starts", log, run_servo, scene, ["pbvs", *controllers], out / "servo-sampled",
+        "sampled": _stage("servo sampled starts", log, run_servo, the_scene, controllers, out / "servo-sampled",
                           episodes=budget.episodes, seed=1000, settings=settings, progress=progress),
-        "seed000-online": _stage("servo seed 000 online", log, run_servo, scene, ["pbvs", *controllers], out / "servo-online",
+        "seed000-online": _stage("servo seed 000 online", log, run_servo, the_scene, controllers, out / "servo-online",
                                  scenario="seed000-online", settings=settings, progress=progress),
     }
-    summary = {"budget": {k: (dict(v) if k == "train" else v) for k, v in budget.__dict__.items()}, "quick": quick,
+    summary = {"scene": scene, "budget": {k: (dict(v) if k == "train" else v) for k, v in budget.__dict__.items()},
+               "quick": quick, "training": "the servo preset (learn.config) with the budget's train keys overriding it",
                "label_law": law, "dataset": str(ds.root), "offline": offline,
                "servo": {k: v["aggregate"] for k, v in servo_runs.items()}, "stages": log}
     write_json_atomic(out / "summary.json", summary, default=float)
@@ -157,6 +184,8 @@ def _write_index(out: Path, summary: dict, servo_runs: dict) -> None:
     off_rows.append(["PBVS λ=0.72 MSE ×10⁻⁶"] + [f"{v:.4g}" for v in first["pbvs"]["mse_paper"]["seed000_x1e-6_rad"]])
     lines = [
         "# fusionservo demo report", "",
+        f"Scene `{summary['scene']}`. Networks: the `servo` preset cut to "
+        + ", ".join(f"{k} = {v}" for k, v in summary["budget"]["train"].items()) + ". "
         f"Quick mode: {summary['quick']}. Stage timings: "
         + ", ".join(f"{s['stage']} {s['seconds']} s" for s in summary["stages"]) + ".", "",
         "## 1. The label law of seed 000 Alg. 3 (free camera, λ = 0.25, seed 000's online poses)", "",

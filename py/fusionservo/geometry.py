@@ -131,8 +131,8 @@ def label_velocity(current: ArrayLike, desired: ArrayLike, lam: ArrayLike = 0.25
     obeys ``ṫ_h = −λ t_h`` exactly and θu decays exponentially. ``current`` and ``desired`` are
     poses ``(..., 6)`` or ``(..., 4, 4)``; ``lam`` a scalar or ``(...)``. Returns twists ``(..., 6)``.
     """
-    lead, (c, d, l) = _pose_law(current, desired, lam)
-    return _core.label_velocity(c, d, l, False).reshape(lead + (6,))
+    lead, (c, d, gain) = _pose_law(current, desired, lam)
+    return _core.label_velocity(c, d, gain, False).reshape(lead + (6,))
 
 
 def label_velocity_printed(current: ArrayLike, desired: ArrayLike, lam: ArrayLike = 0.25) -> np.ndarray:
@@ -140,8 +140,8 @@ def label_velocity_printed(current: ArrayLike, desired: ArrayLike, lam: ArrayLik
 
     Kept to show that it diverges: applied as the camera twist it gives ``ṫ_h = +λ t_h``.
     """
-    lead, (c, d, l) = _pose_law(current, desired, lam)
-    return _core.label_velocity(c, d, l, True).reshape(lead + (6,))
+    lead, (c, d, gain) = _pose_law(current, desired, lam)
+    return _core.label_velocity(c, d, gain, True).reshape(lead + (6,))
 
 
 def pbvs_velocity(current: ArrayLike, desired: ArrayLike, lam: ArrayLike = 0.72) -> np.ndarray:
@@ -150,8 +150,8 @@ def pbvs_velocity(current: ArrayLike, desired: ArrayLike, lam: ArrayLike = 0.72)
     Straight-line camera path (ViSP's ``vpFeatureTranslation(cdMc)`` + ``vpFeatureThetaU``). The
     default λ = 0.72 is seed 001's tuned gain; seed 000's online loop used 0.25.
     """
-    lead, (c, d, l) = _pose_law(current, desired, lam)
-    return _core.pbvs_velocity(c, d, l).reshape(lead + (6,))
+    lead, (c, d, gain) = _pose_law(current, desired, lam)
+    return _core.pbvs_velocity(c, d, gain).reshape(lead + (6,))
 
 
 def ibvs_velocity(

@@ -32,16 +32,10 @@ impl ControllerKind {
         }
     }
 
-    /// The name as a file-name part, by the rule `fusionservo servo` names its MCAP files with:
-    /// characters other than letters, digits, `-`, `_` and `.` become `_`, only the last 120 are
-    /// kept, and leading `.` / `_` go (no hidden files); `policy` if nothing is left.
+    /// The name as a file-name part, by the rule `fusionservo servo` names its MCAP files with
+    /// (`fusionservo_sim::mcap_log::log_file_stem`).
     pub fn file_name(&self) -> String {
-        let safe: Vec<char> = self.name().chars().map(|c| if c.is_alphanumeric() || "-_.".contains(c) { c } else { '_' }).collect();
-        let tail: String = safe[safe.len().saturating_sub(120)..].iter().collect();
-        match tail.trim_start_matches(['.', '_']) {
-            "" => "policy".into(),
-            t => t.into(),
-        }
+        fusionservo_sim::mcap_log::log_file_stem(&self.name())
     }
 }
 

@@ -133,6 +133,12 @@ fn oracle_names() -> Vec<&'static str> {
     ORACLES.to_vec()
 }
 
+/// The file stem of a controller's MCAP episode logs, as `fusionservo-loop` names them.
+#[pyfunction]
+fn log_file_stem(controller: &str) -> String {
+    fusionservo_sim::mcap_log::log_file_stem(controller)
+}
+
 /// The aggregate of episodes' metrics (each the `metrics` JSON string of an episode dict, or that
 /// JSON parsed into a dict): success rates, medians, means and stop-reason counts.
 #[pyfunction]
@@ -316,6 +322,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(ur5_jacobian, m)?)?;
     m.add_function(wrap_pyfunction!(loop_defaults, m)?)?;
     m.add_function(wrap_pyfunction!(oracle_names, m)?)?;
+    m.add_function(wrap_pyfunction!(log_file_stem, m)?)?;
     m.add_function(wrap_pyfunction!(aggregate_episodes, m)?)?;
     m.add_function(wrap_pyfunction!(run_oracle_episodes, m)?)?;
     m.add_function(wrap_pyfunction!(run_policy_episode, m)?)?;

@@ -10,7 +10,7 @@ import sys
 def _demo(args: argparse.Namespace) -> int:
     from ..demo import format_summary, run_demo
 
-    summary = run_demo(out=args.out, quick=args.quick, progress=not args.quiet)
+    summary = run_demo(out=args.out, quick=args.quick, progress=not args.quiet, scene=args.scene)
     print(format_summary(summary))
     print(f"\nreport written to {args.out}/index.md")
     return 0
@@ -78,7 +78,7 @@ def _servo(args: argparse.Namespace) -> int:
     from ..loop.servo import LoopSettings, load_controller, run_servo
 
     scene = Scene.load(args.scene, args.size, args.pose, args.fov)
-    controllers = [load_controller(c) for c in args.controller]
+    controllers = [load_controller(c, scene) for c in args.controller]
     settings = LoopSettings(robot=args.robot, dt=args.dt, max_steps=args.max_steps)
     summary = run_servo(scene, controllers, args.out, episodes=args.episodes, seed=args.seed, scenario=args.scenario,
                         lam=args.lam, settings=settings, mcap=not args.no_mcap, progress=not args.quiet)
@@ -106,8 +106,10 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
     ap = _Parser(prog="fusionservo", description="Deep-learning visual servoing with early fusion.")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    demo = sub.add_parser("demo", help="run the main job on the embedded default scenario")
+    demo = sub.add_parser("demo", help="run the main job on the embedded default scene (or your photograph)")
     demo.add_argument("--out", default="runs/demo", help="report folder (default: runs/demo)")
+    demo.add_argument("--scene", default="builtin:coffee",
+                      help="builtin:NAME or an image file: the photograph the whole pipeline runs on (default builtin:coffee)")
     demo.add_argument("--quick", action="store_true", help="shrink every stage to seconds (a smoke test)")
     demo.add_argument("--quiet", action="store_true", help="no progress bars")
     demo.set_defaults(func=_demo)
@@ -167,7 +169,8 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--size", type=int, default=DEFAULT_SIZE, help="image side in px (default 227)")
     sv.add_argument("--fov", type=float, default=DEFAULT_FOV_DEG, help="horizontal field of view in degrees (default 60)")
     sv.add_argument("--controller", action="append", required=True,
-                    help="pbvs | label | ibvs | PATH.onnx | PATH.pt; repeat to compare several")
+                    help="pbvs | label | ibvs (ground truth) | photometric | PATH.onnx | PATH.pt | "
+                         "coarse-to-fine:PATH.onnx; repeat to compare several")
     sv.add_argument("--scenario", default="sampled", choices=(*STARTS, *SCENARIOS),
                     help="start poses: sampled (dataset sampler), wide (σ×2), large (σ×4), or a named scenario (default sampled)")
     sv.add_argument("--episodes", type=int, default=20, help="start poses for sampled/wide (default 20)")

@@ -32,7 +32,7 @@ class FreshPairs(TorchDataset):
     """``n`` freshly rendered ``(C×H×W float32 input, (6,) float32 label)`` pairs of one epoch."""
 
     def __init__(self, scene: Scene, sampler: PoseSampler, n: int, seed: int, epoch: int, lam: float,
-                 map_specs: Sequence[Mapping] = (), scales: Sequence[float] = DEFAULT_SCALES, chunk: int = 64):
+                 map_specs: Sequence[Mapping] = (), scales: Sequence[float] = DEFAULT_SCALES, chunk: int = 32):
         if n < 1 or chunk < 1:
             raise ValueError(f"n and chunk must be ≥ 1, got n={n}, chunk={chunk}")
         scales = np.asarray(scales, float)
@@ -47,7 +47,7 @@ class FreshPairs(TorchDataset):
         self.desired, self.current = desired, current
         self.labels = g.label_velocity(current, desired, lam).astype(np.float32)
         self.channels = 6 + 2 * sum(int(s["channels"]) for s in self.map_specs)
-        self._cached: tuple[int, np.ndarray] | None = None
+        self._cached: tuple[int, torch.Tensor] | None = None
 
     def __len__(self) -> int:
         return len(self.labels)
@@ -63,7 +63,7 @@ class FreshPairs(TorchDataset):
             out.append(finish(MapSpec(spec["kind"], spec["params"]).compute(images), norm))
         return out
 
-    def _chunk(self, c: int) -> np.ndarray:
+    def _chunk(self, c: int) -> torch.Tensor:
         if self._cached is None or self._cached[0] != c:
             sl = slice(c * self.chunk, min((c + 1) * self.chunk, len(self)))
             views = self.scene.render(np.vstack([self.desired[sl], self.current[sl]]))
@@ -71,11 +71,10 @@ class FreshPairs(TorchDataset):
             maps = self._maps(views)
             x = np.stack([stack_input(views[i], views[m + i], [a[i] for a in maps], [a[m + i] for a in maps])
                           for i in range(m)])
-            self._cached = (c, x)
+            self._cached = (c, torch.from_numpy(x).float().div_(255.0))  # one conversion per chunk, not per pair
         return self._cached[1]
 
     def __getitem__(self, k: int) -> tuple[torch.Tensor, torch.Tensor]:
         if not 0 <= k < len(self):
             raise IndexError(f"pair {k} out of range for {len(self)} pairs")
-        x = self._chunk(k // self.chunk)[k % self.chunk]
-        return torch.from_numpy(x).float().div_(255.0), torch.from_numpy(self.labels[k])
+        return self._chunk(k // self.chunk)[k % self.chunk], torch.from_numpy(self.labels[k])

@@ -139,20 +139,13 @@ class Scene:
             raise ValueError(f"plane normal must be a non-zero 3-vector, got {plane[0]}")
         normal = normal / np.linalg.norm(normal)
         distance = float(as_float_array(plane[1], "plane distance"))
-        # The reference camera must look at the plane: its optical axis meets it in front.
-        t = g.pose_to_matrix(pose)
-        height = distance - normal @ t[:3, 3]
-        along_axis = normal @ t[:3, 2]
-        if abs(height) < 1e-9 or height * along_axis <= 0:
-            raise ValueError(
-                f"the reference camera at {tuple(np.round(pose, 4))} does not look at the plane "
-                f"n·X = {distance} with n = {tuple(np.round(normal, 4))}: its optical axis must meet the plane in front of it"
-            )
         km = {**DEFAULT_KMEANS, **(kmeans or {})}
         if int(km["k"]) < 1 or int(km["max_iter"]) < 1:
             raise ValueError(f"k-means needs k ≥ 1 and max_iter ≥ 1, got {km}")
         fill = np.asarray(_core.dominant_color(image, int(km["k"]), int(km["seed"]), int(km["max_iter"])), np.uint8)
-        return cls(name, image, K, pose, normal, distance, fill, km)
+        scene = cls(name, image, K, pose, normal, distance, fill, km)
+        scene.core_args()  # Rust validates the rest once, e.g. that the reference camera looks at the plane
+        return scene
 
     @property
     def size(self) -> tuple[int, int]:

@@ -19,23 +19,20 @@ names its first stage as ``"stage1_run": "@NAME"``: the same seed's run of the e
 from __future__ import annotations
 
 import os
-import re
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from .._io import read_json
-from .evaluate import evaluate, json_safe
+from .._io import SAFE_NAME, read_json, write_json_atomic, write_text_atomic
+from ..geometry import TWIST_CHANNELS
 from ..maps import MapSpec, compute_maps
 from ..maps.store import kind_of
-from .._io import write_json_atomic, write_text_atomic
-from ..geometry import TWIST_CHANNELS
 from .config import DEFAULTS
+from .evaluate import evaluate, json_safe
 from .train import train
 
-_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
 #: metrics.json entries aggregated over seeds, with how the table prints them.
 METRICS = {"mse_seed000_x1e-6": ("mse_paper", "seed000_x1e-6_rad"), "rel_rmse": ("rel_rmse", None)}
 
@@ -86,7 +83,7 @@ def ablate(configs: Sequence[Mapping], seeds: Sequence[int], out: str | os.PathL
     base = dict(base or {})
     specs = grid_map_specs(maps or {})
     names = [c.get("name") for c in configs]
-    if not configs or any(not isinstance(n, str) or not _NAME.match(n) for n in names) or len(set(names)) != len(names):
+    if not configs or any(not isinstance(n, str) or not SAFE_NAME.match(n) for n in names) or len(set(names)) != len(names):
         raise ValueError(f"configs must be a non-empty list of dicts with distinct file-safe 'name's, got names {names}")
     seeds = [int(s) for s in seeds]
     if not seeds or len(set(seeds)) != len(seeds):

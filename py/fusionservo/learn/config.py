@@ -56,9 +56,9 @@ PRESETS: dict[str, dict] = {
                       "weight_decay": 1e-4, "patience": None},
     "cpu": {"input_size": 112, "train_pairs_per_epoch": 2000, "val_pairs": 400, "eval_pairs": 2000, "epochs": 10,
             "batch_size": 32, "lr": 1e-3, "lr_drop_period": 7, "workers": 0},
-    "servo": {"input_size": 112, "train_source": "fresh", "train_pairs_per_epoch": 8000, "val_pairs": 400,
-              "eval_pairs": 2000, "epochs": 16, "batch_size": 32, "lr": 1e-3, "lr_drop_period": 12, "workers": 0,
-              "amp": "bf16", "channels_last": "on"},
+    "servo": {"arch": "resnet18-half", "input_size": 112, "train_source": "fresh", "train_pairs_per_epoch": 8000,
+              "val_pairs": 400, "eval_pairs": 2000, "epochs": 10, "batch_size": 32, "lr": 1e-3, "lr_drop_period": 8,
+              "workers": 1},
 }
 
 #: What each preset changes relative to ``paper``, in words (copied into config.json).
@@ -74,14 +74,14 @@ PRESET_NOTES = {
             "10 epochs (paper: 100)", "mini-batch 32 (paper: 256 per device)",
             "learning rate 1e-3 dropped ×0.1 after 7 epochs (paper: 1e-4, ×0.1 every 30)",
             "0 data-loader workers; evaluation on the first 2000 test pairs"],
-    "servo": ["for closed-loop servoing on a 2-core CPU, ≤ 20 minutes for ResNet-18 (issue 11)",
+    "servo": ["for closed-loop servoing on a 2-core CPU, ≤ 20 minutes (issue 11)",
+              "resnet18-half: ResNet-18's layout at half width, from scratch (paper: ResNet-18)",
               "input resized to 112×112 inside the network (paper: 227)",
               "8000 fresh pose pairs rendered every epoch (data.fresh_pairs: current = desired·T(s·δ), s from "
               "DEFAULT_SCALES incl. 0) instead of the stored pairs; validation on the first 400 stored validation pairs",
-              "16 epochs (paper: 100)", "mini-batch 32 (paper: 256 per device)",
-              "learning rate 1e-3 dropped ×0.1 after 12 epochs (paper: 1e-4, ×0.1 every 30)",
-              "bf16 autocast and channels-last on the CPU (AMX/AVX-512 bf16; paper: fp32)",
-              "0 data-loader workers; evaluation on the first 2000 test pairs"],
+              "10 epochs (paper: 100)", "mini-batch 32 (paper: 256 per device)",
+              "learning rate 1e-3 dropped ×0.1 after 8 epochs (paper: 1e-4, ×0.1 every 30)",
+              "1 data-loader worker (renders the next batch while the network trains); evaluation on the first 2000 test pairs"],
 }
 
 #: Keys read by train() that are not part of a run's identity.

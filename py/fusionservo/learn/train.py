@@ -20,11 +20,10 @@ Presets:
   all; validation on the first 400 validation pairs; 10 epochs; mini-batch 32; learning rate 1e-3
   (the network starts from scratch, nothing is downloaded), dropped ×0.1 after 7 epochs; 0 loader
   workers; evaluation later uses the first 2,000 test pairs. Same optimizer, L2, patience, loss.
-- ``servo`` — for closed-loop servoing, ≤ 20 minutes on 2 cores (issue 11): as ``cpu`` but the
-  training pairs are rendered afresh every epoch around the dataset's scene
-  (:mod:`fusionservo.data.fresh_pairs`, ``train_source="fresh"``: zero, fine and wide
-  displacements), 8,000 per epoch for 16 epochs, learning rate dropped after 12, and bf16
-  autocast with channels-last on the CPU (``amp="bf16"``, ``channels_last="on"``).
+- ``servo`` — for closed-loop servoing, ≤ 20 minutes on 2 cores (issue 11): as ``cpu`` but with
+  ``resnet18-half`` (ResNet-18's layout at half width) and training pairs rendered afresh every
+  epoch around the dataset's scene (:mod:`fusionservo.data.fresh_pairs`, ``train_source="fresh"``:
+  zero, fine and wide displacements), 8,000 per epoch for 10 epochs, learning rate dropped after 8.
   ``config.json`` lists every difference from ``paper`` (``preset_notes``).
 
 Common to all presets (recorded in ``RUN/config.json``): the labels are standardized with the

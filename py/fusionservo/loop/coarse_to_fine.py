@@ -15,17 +15,19 @@ import numpy as np
 
 Controller = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
-#: Default hand-over thresholds on the photometric cost (mean squared grey error, 0–255 scale),
-#: measured on the 227×227 coffee scene with the default PhotometricServo (see CoarseToFine).
-TAU_IN = 1500.0
-TAU_OUT = 3000.0
+#: Default hand-over thresholds on the relative photometric cost (the cost over the desired
+#: image's 2·var(I*)), measured on the 227×227 coffee and astronaut scenes (see CoarseToFine).
+TAU_IN = 0.20
+TAU_OUT = 0.40
 
 
 class CoarseToFine:
     """The loop's callable ``(current_rgb, desired_rgb) → (6,)`` twist, switching between two stages.
 
     Switch rule, evaluated at every call before a command is produced, with
-    ``c = cost(current, desired)`` (default ``fine.cost``, the photometric cost):
+    ``c = cost(current, desired)`` (default: the relative photometric cost
+    ``fine.cost(current, desired) / fine.contrast(desired)``, so that one pair of thresholds holds
+    on scenes of any contrast):
 
     - the stage starts as ``"coarse"`` (and again after :meth:`reset`);
     - in ``"coarse"``: if ``c < tau_in`` the stage becomes ``"fine"``;
@@ -41,10 +43,10 @@ class CoarseToFine:
     converging run the cost only decreased. ``tau_in = 1500`` sits at 0.6× the edge of that basin;
     ``tau_out = 3000``, the edge itself, gives up on the fine stage only once it has left the
     basin, and the 2× gap keeps the stage from chattering. The cost scales with the texture's
-    contrast (2·var(I*) = 7441 on coffee, 9250 on astronaut): for another scene scale both
-    thresholds by its ``2·var(I*)`` (:meth:`PhotometricServo.contrast`) / 7441, or measure them
-    again. In those relative units coffee's basin edge is ≈ 0.34 and astronaut's ≈ 0.42 (4 of 4
-    starts below, 2 of 4 in 0.5–0.6, 20 dataset and σ×2 starts), so τ_in = 0.20 holds on both.
+    contrast (2·var(I*) = 7441 on coffee, 9250 on astronaut), hence relative thresholds: 1500 and
+    3000 on coffee are 0.20 and 0.40 of its contrast. In those units coffee's basin edge is ≈ 0.34
+    and astronaut's ≈ 0.42 (4 of 4 starts below, 2 of 4 in 0.5–0.6, 20 dataset and σ×2 starts), so
+    τ_in = 0.20 holds on both.
 
     Attributes: ``stage`` (the stage that produced the last command), ``switches`` (number of stage
     changes since the last reset), ``stages`` and ``costs`` (per call, since the last reset).
@@ -56,9 +58,11 @@ class CoarseToFine:
         if not (callable(coarse) and callable(fine)):
             raise ValueError(f"coarse and fine must be callables (current, desired) → twist, got {type(coarse).__name__} and {type(fine).__name__}")
         if cost is None:
-            cost = getattr(fine, "cost", None)
-            if not callable(cost):
-                raise ValueError("fine has no cost(current, desired) method: pass cost= explicitly")
+            if not (callable(getattr(fine, "cost", None)) and callable(getattr(fine, "contrast", None))):
+                raise ValueError("fine has no cost(current, desired) and contrast(desired) methods: pass cost= explicitly")
+
+            def cost(current: np.ndarray, desired: np.ndarray) -> float:
+                return fine.cost(current, desired) / fine.contrast(desired)
         if not (math.isfinite(tau_in) and math.isfinite(tau_out) and 0 <= tau_in < tau_out):
             raise ValueError(f"thresholds must be finite with 0 ≤ tau_in < tau_out, got tau_in={tau_in}, tau_out={tau_out}")
         self.coarse, self.fine, self.cost = coarse, fine, cost

@@ -40,7 +40,6 @@ class VispScenario:
     """
 
     name: str
-    controller: str
     lam: float
     c_m_o: tuple[float, ...]  # initial (tx, ty, tz, θux, θuy, θuz)
     cd_m_o: tuple[float, ...]  # desired
@@ -64,11 +63,11 @@ class VispScenario:
 
 _DEG = np.pi / 180
 VISP_IBVS_4PTS = VispScenario(
-    "visp-ibvs-4pts", "ibvs", 0.5, (0.15, -0.1, 1.0, 10 * _DEG, -10 * _DEG, 50 * _DEG), (0, 0, 0.75, 0, 0, 0),
+    "visp-ibvs-4pts", 0.5, (0.15, -0.1, 1.0, 10 * _DEG, -10 * _DEG, 50 * _DEG), (0, 0, 0.75, 0, 0, 0),
     150, 0.040, "current", "ViSP tutorial-ibvs-4pts.cpp: square of 0.2 m, vpServo::CURRENT, λ = 0.5, 40 ms",
 )
 VISP_3D_CDMC = VispScenario(
-    "visp-servoSimu3D-cdMc", "pbvs", 1.0, (0.1, 0.2, 2.0, 20 * _DEG, 10 * _DEG, 50 * _DEG), (0, 0, 1.0, 0, 0, 0),
+    "visp-servoSimu3D-cdMc", 1.0, (0.1, 0.2, 2.0, 20 * _DEG, 10 * _DEG, 50 * _DEG), (0, 0, 1.0, 0, 0, 0),
     200, 0.040, "current", "ViSP servoSimu3D_cdMc_CamVelocity.cpp: s = (c*t_c, θu(c*R_c)), λ = 1, 40 ms",
 )
 

@@ -16,7 +16,6 @@ import hashlib
 import json
 import math
 import os
-from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -29,7 +28,7 @@ from .._io import write_json_atomic
 from ..data.sampler import PoseSampler
 from ..data.scene import Scene
 
-ORACLES = ("pbvs", "label", "ibvs")
+ORACLES = tuple(_core.oracle_names())
 DEG = math.pi / 180
 
 
@@ -137,16 +136,45 @@ class PolicyController:
         return self.policy(current, desired, {k: (now[k], self._desired[1][k]) for k in self.policy.maps})
 
 
-def load_controller(spec: str) -> str | PolicyController:
-    """``pbvs`` / ``label`` / ``ibvs``, or a ``.onnx`` / ``.pt`` policy file (named by its path,
-    so two runs' ``export/model.onnx`` stay apart in tables)."""
+#: Prefix of a coarse-to-fine controller spec: ``coarse-to-fine:POLICY_FILE``.
+COARSE_TO_FINE = "coarse-to-fine:"
+
+
+def load_controller(spec: str, scene: Scene | None = None) -> str | Callable:
+    """A controller by name, as ``fusionservo servo --controller`` takes it:
+
+    - ``pbvs`` / ``label`` / ``ibvs`` — the ground-truth oracles;
+    - ``PATH.onnx`` / ``PATH.pt`` — a learned policy (named by its path, so two runs'
+      ``export/model.onnx`` stay apart in tables);
+    - ``photometric`` — photometric visual servoing alone (:mod:`.photometric`), built from
+      ``scene``'s intrinsics and the depth of its plane seen from the desired (reference) pose;
+    - ``coarse-to-fine:PATH.onnx`` — that policy, then photometric servoing once the images are
+      close (:class:`.coarse_to_fine.CoarseToFine`, its switch rule).
+
+    None but the oracles sees ground truth.
+    """
     if spec in ORACLES:
         return spec
-    if spec.endswith((".onnx", ".pt")):
+    if spec.endswith((".onnx", ".pt")) and not spec.startswith(COARSE_TO_FINE):
         from ..policy import load_policy
 
         return PolicyController(load_policy(spec), spec)
-    raise ValueError(f"controller must be one of {ORACLES} or a .onnx/.pt policy file, got {spec!r}")
+    if spec == "photometric" or spec.startswith(COARSE_TO_FINE):
+        if scene is None:
+            raise ValueError(f"controller {spec!r} needs the scene (its intrinsics and plane depth)")
+        from .photometric import PhotometricServo
+
+        fine = PhotometricServo.for_scene(scene)
+        if spec == "photometric":
+            return fine
+        from .coarse_to_fine import CoarseToFine
+
+        coarse = load_controller(spec[len(COARSE_TO_FINE):])
+        if isinstance(coarse, str) or not isinstance(coarse, PolicyController):
+            raise ValueError(f"{spec!r}: the coarse stage must be a .onnx/.pt policy file")
+        return CoarseToFine(coarse, fine, name=spec)
+    raise ValueError(f"controller must be one of {ORACLES}, photometric, a .onnx/.pt policy file or "
+                     f"{COARSE_TO_FINE}POLICY_FILE, got {spec!r}")
 
 
 def _as_matrices(poses: np.ndarray) -> np.ndarray:
@@ -187,8 +215,7 @@ def run_episodes(
     paths = None
     if mcap_dir is not None:
         Path(mcap_dir).mkdir(parents=True, exist_ok=True)
-        # As fusionservo-loop: safe characters, the last 120, no leading dot (no hidden files).
-        safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in label)[-120:].lstrip("._") or "policy"
+        safe = _core.log_file_stem(label)  # the rule of fusionservo-loop: safe characters, no hidden files
         paths = [str(Path(mcap_dir) / f"{safe}_{i:03d}.mcap") for i in range(len(starts_m))]
     args, core_settings = scene.core_args(), settings.to_core()
     if isinstance(controller, str):
@@ -201,9 +228,14 @@ def run_episodes(
         raise ValueError(f"controller must be an oracle name or a callable, got {type(controller).__name__}")
     results = []
     for i, start in enumerate(starts_m):
+        if hasattr(controller, "reset"):  # stateful controllers (coarse-to-fine) start each episode afresh
+            controller.reset()
         d = _core.run_policy_episode(args, core_settings, controller, label, np.ascontiguousarray(start), desired_m,
                                      None if paths is None else paths[i], scenario, int(image_every))
-        results.append(EpisodeResult.from_core(d))
+        result = EpisodeResult.from_core(d)
+        if hasattr(controller, "report"):
+            result.extra.update(controller.report())
+        results.append(result)
     return results
 
 
@@ -227,27 +259,10 @@ def start_poses(scene: Scene, n: int, seed: int, spread: str = "dataset", sample
 
 
 def aggregate(results: Sequence[EpisodeResult]) -> dict:
-    """Per-controller success rates (final error < 1 cm and 1°; strict: 1 mm and 0.1°), errors, steps."""
-    out = {}
-    for name in dict.fromkeys(r.controller for r in results):
-        rs = [r for r in results if r.controller == name]
-        te = np.array([r.metrics["final_translation_error_m"] for r in rs])
-        re = np.array([r.metrics["final_rotation_error_rad"] for r in rs])
-        pm = np.array([r.metrics["final_pixel_mse"] for r in rs])
-        settle = [r.metrics["steps_to_1cm_1deg"] for r in rs if r.metrics["steps_to_1cm_1deg"] is not None]
-        out[name] = {
-            "episodes": len(rs),
-            "success_rate": float(np.mean([r.metrics["success"] for r in rs])),
-            "strict_success_rate": float(np.mean([r.metrics["strict_success"] for r in rs])),
-            "median_final_translation_error_m": float(np.median(te)),
-            "median_final_rotation_error_rad": float(np.median(re)),
-            "median_final_pixel_mse": float(np.median(pm)),
-            "mean_steps": float(np.mean([r.metrics["steps"] for r in rs])),
-            "median_steps_to_1cm_1deg": float(np.median(settle)) if settle else None,
-            "mean_sign_changes": float(np.mean([sum(r.metrics["sign_changes"]) for r in rs])),
-            "stop_reasons": dict(Counter(r.stop_reason for r in rs)),
-        }
-    return out
+    """Per-controller success rates (final error < 1 cm and 1°; strict: 1 mm and 0.1°), errors, steps
+    — ``fusionservo-sim``'s ``Aggregate``, the same numbers ``fusionservo-loop`` prints."""
+    return {name: dict(_core.aggregate_episodes([r.metrics for r in results if r.controller == name]))
+            for name in dict.fromkeys(r.controller for r in results)}
 
 
 #: Scenarios of random start poses and the spread of ``start_poses`` each one uses.

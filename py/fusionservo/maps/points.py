@@ -36,9 +36,7 @@ def _check_gray(gray: np.ndarray) -> np.ndarray:
 def default_kernel(shape: tuple[int, int]) -> tuple[int, float]:
     """``(f_s, f_sd)`` for an image of ``shape`` by the scaling rule of the module docstring."""
     h, w = shape[:2]
-    short = min(h, w)
-    f_s = max(3, 2 * int(np.floor((0.1 * short - 1) / 2 + 0.5)) + 1)
-    return f_s, PAPER_F_SD * short / PAPER_SHORT_SIDE
+    return int(_core.default_kernel_side(int(w), int(h))), PAPER_F_SD * min(h, w) / PAPER_SHORT_SIDE
 
 
 def surf_keypoints(gray: np.ndarray, hessian_threshold: float = 100.0, n_octaves: int = 4, n_octave_layers: int = 3) -> np.ndarray:

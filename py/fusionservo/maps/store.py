@@ -13,21 +13,19 @@ from __future__ import annotations
 
 import json
 import os
-import re
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .._io import staged_folder
+from .._io import SAFE_NAME, staged_folder
 from ..data.dataset import Dataset, DatasetError, load
 from .kinds import MapSpec
 from .moments import MomentNormalization
 
 FORMAT_VERSION = 1
 CHUNK = 16
-_VARIANT = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
 
 
 def map_name(kind: str, variant: str | None = None) -> str:
@@ -35,7 +33,7 @@ def map_name(kind: str, variant: str | None = None) -> str:
     MapSpec(kind)
     if variant is None:
         return kind
-    if not isinstance(variant, str) or not _VARIANT.match(variant):
+    if not isinstance(variant, str) or not SAFE_NAME.match(variant):
         raise ValueError(f"map variant must be letters, digits and - _ . + (not first), got {variant!r}")
     return f"{kind}@{variant}"
 

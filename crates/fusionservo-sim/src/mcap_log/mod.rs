@@ -65,6 +65,18 @@ const SUMMARY: Topic = Topic {
 
 const TOPICS: [&Topic; 7] = [&IMAGE, &POSE, &TF, &TWIST, &ERRORS, &JOINTS, &SUMMARY];
 
+/// The file stem of a controller's episode logs (`<stem>_<index>.mcap`): characters other than
+/// letters, digits, `-`, `_` and `.` become `_`, only the last 120 are kept, and leading `.` / `_`
+/// go (no hidden files); `policy` if nothing is left.
+pub fn log_file_stem(controller: &str) -> String {
+    let safe: Vec<char> = controller.chars().map(|c| if c.is_alphanumeric() || "-_.".contains(c) { c } else { '_' }).collect();
+    let tail: String = safe[safe.len().saturating_sub(120)..].iter().collect();
+    match tail.trim_start_matches(['.', '_']) {
+        "" => "policy".into(),
+        t => t.into(),
+    }
+}
+
 /// Every schema an episode file uses, as `(schema name, JSON Schema text)`.
 pub fn episode_json_schemas() -> Vec<(&'static str, &'static str)> {
     TOPICS.iter().map(|t| (t.schema_name, t.schema)).collect()
