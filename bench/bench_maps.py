@@ -24,7 +24,7 @@ from skimage.feature import hessian_matrix_det
 
 from fusionservo.data.dataset import generate, load
 from fusionservo.maps import KINDS, MapSpec, compute_maps, point_maps
-from fusionservo.maps.points import to_gray
+from fusionservo._io import rgb_to_grey as to_gray
 
 
 from _timing import median_ms

@@ -1,7 +1,7 @@
 """Where learned policies' command jitter comes from: each policy evaluated open loop along smooth
 PBVS trajectories, next to how much its inputs change from one step to the next.
 
-    python bench/policy_jitter.py POLICY.onnx [POLICY.onnx ...] [--episodes 10] [--steps 250]
+    python bench/policy_jitter.py POLICY.onnx [POLICY.onnx ...] [--episodes 10] [--steps 250] [--map-smoothing 0.8]
 
 PBVS (ground truth, λ = 0.25) servos the UR5 from held-out starts (seed 1000); along each
 trajectory every policy is asked for the twist at every step, so all of them see the same
@@ -11,6 +11,8 @@ their step-to-step differences (a smooth curve has few), beside PBVS's own. Prin
 inputs: the mean absolute step-to-step change of the image and of the SURF point map, each
 relative to its mean value, and the fraction of SURF keypoints of one step with no keypoint
 within 1 px at the next (keypoint turnover; the camera moves well under 1 px per step here).
+With ``--map-smoothing α`` every policy is also evaluated with its current maps averaged over
+time (``PolicyController(map_smoothing=α)``), so both rows come from the same views.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import argparse
 import numpy as np
 
 from fusionservo.maps import point_maps, surf_keypoints
-from fusionservo.maps.points import to_gray
+from fusionservo._io import rgb_to_grey as to_gray
 from fusionservo.policy import load_policy
 from fusionservo.loop.report import legend_labels
 from fusionservo.data.scene import Scene
@@ -49,17 +51,22 @@ def main() -> None:
     ap.add_argument("policies", nargs="+", help="exported policy files (.onnx / .pt)")
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--steps", type=int, default=250)
+    ap.add_argument("--map-smoothing", type=float, default=0.0)
     args = ap.parse_args()
     scene = Scene.load("builtin:coffee", 227)
     runs = run_episodes(scene, "pbvs", start_poses(scene, args.episodes, 1000), lam=0.25,
                         settings=LoopSettings(max_steps=args.steps))
     controllers = {p: PolicyController(load_policy(p), p) for p in args.policies}
+    if args.map_smoothing > 0:
+        controllers.update({f"{p} (maps averaged, α = {args.map_smoothing})":
+                            PolicyController(load_policy(p), p, args.map_smoothing) for p in args.policies})
     rough = {name: [] for name in ["pbvs", *controllers]}
     image_change, map_change, kp_turnover = [], [], []
     for r in runs:
         views = scene.render(r.poses)
         rough["pbvs"].append(roughness(r.commanded_twist[1:]))
         for name, c in controllers.items():
+            c.reset()
             rough[name].append(roughness(np.array([c(v, r.desired_image) for v in views])))
         maps = point_maps(views).astype(np.float64)
         v = views.astype(np.float64)

@@ -81,3 +81,19 @@ def test_training_on_fresh_pairs_is_deterministic_and_runs_in_bf16(tmp_path):
     assert np.isfinite(loss)
     with pytest.raises(ValueError, match="train_pairs_per_epoch"):
         train({**base, "out": tmp_path / "bad", "train_pairs_per_epoch": None})
+    multi = train({**base, "out": tmp_path / "multi", "fresh_scenes": ["builtin:astronaut", "builtin:chelsea"]})
+    assert json.loads((multi / "config.json").read_text())["config"]["fresh_scenes"] == ["builtin:astronaut", "builtin:chelsea"]
+    with pytest.raises(ValueError, match="fresh_scenes must be a non-empty list"):
+        train({**base, "out": tmp_path / "bad", "fresh_scenes": "builtin:astronaut"})
+
+
+def test_several_scenes_take_turns_by_chunk():
+    a, b = Scene.load("builtin:coffee", 40), Scene.load("builtin:astronaut", 40)
+    data = FreshPairs([a, b], PoseSampler(), 8, seed=0, epoch=0, lam=0.25, chunk=2)
+    assert data.scene_of.tolist() == [0, 0, 1, 1, 0, 0, 1, 1]
+    for k in (1, 2, 7):
+        scene = (a, b)[data.scene_of[k]]
+        np.testing.assert_array_equal((data[k][0][:3] * 255).round().byte().numpy(),
+                                      scene.render(data.desired[k]).transpose(2, 0, 1))
+    with pytest.raises(ValueError, match="one image size"):
+        FreshPairs([a, Scene.load("builtin:coffee", 32)], PoseSampler(), 4, 0, 0, 0.25)

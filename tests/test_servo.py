@@ -185,3 +185,35 @@ def test_legend_labels_drop_shared_folders():
                                     names[2]: "surf/seed0/export/model.onnx"}
     assert legend_labels(["/a/b/c/d/e/model.pt"]) == {"/a/b/c/d/e/model.pt": "c/d/e/model.pt"}
     assert legend_labels(["/x/same.onnx", "/x/same.onnx"]) == {"/x/same.onnx": "/x/same.onnx"}
+
+
+def test_map_smoothing_averages_the_current_maps_and_restarts_each_episode():
+    """PolicyController(map_smoothing=α) feeds Ā_t = α·Ā_{t−1} + (1 − α)·A_t; α = 0 is the map itself."""
+    seen = []
+
+    class FakePolicy:
+        maps = ["surf"]
+        path = "fake.onnx"
+
+        def maps_of(self, rgb):
+            return {"surf": np.full((1, 2, 2), rgb[0, 0, 0], np.uint8)}
+
+        def __call__(self, current, desired, maps):
+            seen.append(int(maps["surf"][0][0, 0, 0]))
+            return np.zeros(6)
+
+    desired = np.zeros((2, 2, 3), np.uint8)
+    frames = [np.full((2, 2, 3), v, np.uint8) for v in (100, 200, 200)]
+    c = servo.PolicyController(FakePolicy(), map_smoothing=0.5)
+    for f in frames:
+        c(f, desired)
+    c.reset()
+    c(frames[1], desired)
+    assert seen == [100, 150, 175, 200]
+    seen.clear()
+    plain = servo.PolicyController(FakePolicy())
+    for f in frames:
+        plain(f, desired)
+    assert seen == [100, 200, 200]
+    with pytest.raises(ValueError, match="map_smoothing"):
+        servo.PolicyController(FakePolicy(), map_smoothing=1.0)

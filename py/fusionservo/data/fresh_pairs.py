@@ -1,5 +1,8 @@
 """Training pairs rendered on the fly: fresh pose pairs every epoch instead of a fixed image set.
 
+One scene, or several (chunk ``c`` of an epoch shows scene ``c mod S``) for a policy meant to
+servo on photographs it never saw.
+
 Each pair ``k`` of an epoch has a desired pose ``wTc* = wTc_ref · T(δ*)`` with ``δ*`` from the
 dataset's sampler (seed 000 §3) and a current pose ``wTc = wTc* · T(s·δ)``, where ``δ`` is a
 fresh draw of the same sampler and ``s`` a scale drawn from ``scales`` (``0`` gives a
@@ -8,12 +11,14 @@ starts the loop meets). The label is the project's label law (CONVENTIONS.md) fr
 desired, as for stored pairs. Views are rendered by the same Rust renderer as the dataset and the
 loop, ``chunk`` pairs per call; maps are computed with the trained map specs, as at serving time.
 Everything is a function of ``(seed, epoch)``: the same seed gives the same pairs. Read the pairs
-in order (a shuffled sampler would render a chunk per item): their order is random already.
+in order (a shuffled sampler would render a chunk per item): their order is random already; the
+next chunk is rendered in a background thread while the current one is used.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 import torch
@@ -31,23 +36,30 @@ DEFAULT_SCALES = (0.0, 0.1, 0.3, 1.0, 1.0, 2.0, 3.0)
 class FreshPairs(TorchDataset):
     """``n`` freshly rendered ``(C×H×W float32 input, (6,) float32 label)`` pairs of one epoch."""
 
-    def __init__(self, scene: Scene, sampler: PoseSampler, n: int, seed: int, epoch: int, lam: float,
+    def __init__(self, scene: Scene | Sequence[Scene], sampler: PoseSampler, n: int, seed: int, epoch: int, lam: float,
                  map_specs: Sequence[Mapping] = (), scales: Sequence[float] = DEFAULT_SCALES, chunk: int = 32):
         if n < 1 or chunk < 1:
             raise ValueError(f"n and chunk must be ≥ 1, got n={n}, chunk={chunk}")
+        scenes = [scene] if isinstance(scene, Scene) else list(scene)
+        if not scenes or any(s.size != scenes[0].size for s in scenes):
+            raise ValueError(f"scenes must be one or more scenes of one image size, got sizes {[s.size for s in scenes]}")
         scales = np.asarray(scales, float)
         if scales.ndim != 1 or len(scales) == 0 or not np.isfinite(scales).all() or (scales < 0).any():
             raise ValueError(f"scales must be a non-empty list of finite numbers ≥ 0, got {list(scales)}")
-        self.scene, self.map_specs, self.chunk = scene, list(map_specs), int(chunk)
+        self.scenes, self.map_specs, self.chunk = scenes, list(map_specs), int(chunk)
         rng = np.random.default_rng([seed, epoch, 3])
-        ref = g.pose_to_matrix(scene.reference_pose)
-        desired = ref @ g.pose_to_matrix(sampler.perturbations(n, rng))
+        desired = g.pose_to_matrix(sampler.perturbations(n, rng))
         delta = sampler.perturbations(n, rng) * rng.choice(scales, n)[:, None]
         current = desired @ g.pose_to_matrix(delta)
-        self.desired, self.current = desired, current
+        # Chunk c shows scene c mod len(scenes): one scene per render call, all scenes every epoch.
+        self.scene_of = (np.arange(n) // self.chunk) % len(scenes)
+        refs = g.pose_to_matrix(np.stack([s.reference_pose for s in scenes]))[self.scene_of]
+        self.desired, self.current = refs @ desired, refs @ current
         self.labels = g.label_velocity(current, desired, lam).astype(np.float32)
         self.channels = 6 + 2 * sum(int(s["channels"]) for s in self.map_specs)
         self._cached: tuple[int, torch.Tensor] | None = None
+        self._next: tuple[int, Future] | None = None
+        self._executor: ThreadPoolExecutor | None = None
 
     def __len__(self) -> int:
         return len(self.labels)
@@ -63,16 +75,34 @@ class FreshPairs(TorchDataset):
             out.append(finish(MapSpec(spec["kind"], spec["params"]).compute(images), norm))
         return out
 
+    def _build(self, c: int) -> torch.Tensor:
+        sl = slice(c * self.chunk, min((c + 1) * self.chunk, len(self)))
+        views = self.scenes[c % len(self.scenes)].render(np.vstack([self.desired[sl], self.current[sl]]))
+        m = len(views) // 2
+        maps = self._maps(views)
+        x = np.stack([stack_input(views[i], views[m + i], [a[i] for a in maps], [a[m + i] for a in maps])
+                      for i in range(m)])
+        return torch.from_numpy(x).float().div_(255.0)  # one conversion per chunk, not per pair
+
     def _chunk(self, c: int) -> torch.Tensor:
         if self._cached is None or self._cached[0] != c:
-            sl = slice(c * self.chunk, min((c + 1) * self.chunk, len(self)))
-            views = self.scene.render(np.vstack([self.desired[sl], self.current[sl]]))
-            m = len(views) // 2
-            maps = self._maps(views)
-            x = np.stack([stack_input(views[i], views[m + i], [a[i] for a in maps], [a[m + i] for a in maps])
-                          for i in range(m)])
-            self._cached = (c, torch.from_numpy(x).float().div_(255.0))  # one conversion per chunk, not per pair
+            if self._next is not None and self._next[0] == c:
+                self._cached = (c, self._next[1].result())
+            else:
+                self._cached = (c, self._build(c))
+            # The next chunk renders in a thread (Rust and torch release the GIL) while this one trains.
+            nxt = c + 1
+            self._next = (nxt, self._pool().submit(self._build, nxt)) if nxt * self.chunk < len(self) else None
         return self._cached[1]
+
+    def _pool(self) -> ThreadPoolExecutor:
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(1, thread_name_prefix="fresh-pairs")
+        return self._executor
+
+    def __getstate__(self) -> dict:
+        # A worker process starts with no prefetch in flight.
+        return {**self.__dict__, "_cached": None, "_next": None, "_executor": None}
 
     def __getitem__(self, k: int) -> tuple[torch.Tensor, torch.Tensor]:
         if not 0 <= k < len(self):

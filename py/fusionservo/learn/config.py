@@ -37,6 +37,7 @@ DEFAULTS: dict = {
     "train_pairs_per_epoch": None,  # None: all training pairs every epoch (with train_source "fresh": required)
     "train_source": "dataset",  # dataset: the stored training pairs | fresh: new pose pairs rendered every epoch
     "fresh_scales": None,  # displacement scales (×σ) of fresh pairs; None: data.fresh_pairs.DEFAULT_SCALES
+    "fresh_scenes": None,  # photographs (builtin:NAME or files) fresh pairs are rendered from; None: the dataset's
     "val_pairs": None,  # None: the whole validation split
     "eval_pairs": None,  # default of evaluate(); None: the whole split
     "lam": None,  # label-law gain; None: the dataset's
@@ -56,9 +57,9 @@ PRESETS: dict[str, dict] = {
                       "weight_decay": 1e-4, "patience": None},
     "cpu": {"input_size": 112, "train_pairs_per_epoch": 2000, "val_pairs": 400, "eval_pairs": 2000, "epochs": 10,
             "batch_size": 32, "lr": 1e-3, "lr_drop_period": 7, "workers": 0},
-    "servo": {"arch": "resnet18-half", "input_size": 112, "train_source": "fresh", "train_pairs_per_epoch": 8000,
+    "servo": {"arch": "resnet18-half", "input_size": 112, "train_source": "fresh", "train_pairs_per_epoch": 6400,
               "val_pairs": 400, "eval_pairs": 2000, "epochs": 10, "batch_size": 32, "lr": 1e-3, "lr_drop_period": 8,
-              "workers": 1},
+              "workers": 0},
 }
 
 #: What each preset changes relative to ``paper``, in words (copied into config.json).
@@ -77,11 +78,11 @@ PRESET_NOTES = {
     "servo": ["for closed-loop servoing on a 2-core CPU, ≤ 20 minutes (issue 11)",
               "resnet18-half: ResNet-18's layout at half width, from scratch (paper: ResNet-18)",
               "input resized to 112×112 inside the network (paper: 227)",
-              "8000 fresh pose pairs rendered every epoch (data.fresh_pairs: current = desired·T(s·δ), s from "
+              "6400 fresh pose pairs rendered every epoch (data.fresh_pairs: current = desired·T(s·δ), s from "
               "DEFAULT_SCALES incl. 0) instead of the stored pairs; validation on the first 400 stored validation pairs",
               "10 epochs (paper: 100)", "mini-batch 32 (paper: 256 per device)",
               "learning rate 1e-3 dropped ×0.1 after 8 epochs (paper: 1e-4, ×0.1 every 30)",
-              "1 data-loader worker (renders the next batch while the network trains); evaluation on the first 2000 test pairs"],
+              "0 data-loader workers (the next chunk of pairs renders in a thread); evaluation on the first 2000 test pairs"],
 }
 
 #: Keys read by train() that are not part of a run's identity.
@@ -132,8 +133,11 @@ def resolve_config(config: Mapping) -> dict:
             raise ValueError(f"{key} must be one of {allowed}, got {cfg[key]!r}")
     if cfg["train_source"] == "fresh" and cfg["train_pairs_per_epoch"] is None:
         raise ValueError("train_source 'fresh' needs train_pairs_per_epoch (pairs rendered per epoch)")
-    if cfg["fresh_scales"] is not None and cfg["train_source"] != "fresh":
-        raise ValueError("fresh_scales applies to train_source 'fresh' only")
+    for key in ("fresh_scales", "fresh_scenes"):
+        if cfg[key] is not None and cfg["train_source"] != "fresh":
+            raise ValueError(f"{key} applies to train_source 'fresh' only")
+    if cfg["fresh_scenes"] is not None and (isinstance(cfg["fresh_scenes"], str) or not cfg["fresh_scenes"]):
+        raise ValueError(f"fresh_scenes must be a non-empty list of scenes (builtin:NAME or image files), got {cfg['fresh_scenes']!r}")
     if not cfg["use_images"] and not cfg["maps"]:
         raise ValueError("use_images=False (maps alone, seed 001 Fig. 5 top) needs at least one map")
     if cfg["stage1_run"] is not None and not (cfg["use_images"] and cfg["maps"]):

@@ -23,7 +23,7 @@ Presets:
 - ``servo`` — for closed-loop servoing, ≤ 20 minutes on 2 cores (issue 11): as ``cpu`` but with
   ``resnet18-half`` (ResNet-18's layout at half width) and training pairs rendered afresh every
   epoch around the dataset's scene (:mod:`fusionservo.data.fresh_pairs`, ``train_source="fresh"``:
-  zero, fine and wide displacements), 8,000 per epoch for 10 epochs, learning rate dropped after 8.
+  zero, fine and wide displacements), 6,400 per epoch for 10 epochs, learning rate dropped after 8.
   ``config.json`` lists every difference from ``paper`` (``preset_notes``).
 
 Common to all presets (recorded in ``RUN/config.json``): the labels are standardized with the
@@ -448,12 +448,18 @@ def _train(cfg: dict, run: Path, state: dict | None, resume: bool, progress: boo
         from ..data.fresh_pairs import DEFAULT_SCALES, FreshPairs
         from ..data.sampler import PoseSampler
 
+        from ..data.scene import Scene, fit_to_size, load_image
+
         scene, base = ds.scene(), PoseSampler.from_dict(ds.meta["sampler"])
+        # Other photographs on the dataset's camera, plane and reference pose.
+        scenes = [scene] if cfg["fresh_scenes"] is None else [
+            Scene.from_image(spec, fit_to_size(load_image(spec), *scene.size), scene.K, scene.reference_pose,
+                             (scene.plane_normal, scene.plane_distance), scene.kmeans) for spec in cfg["fresh_scenes"]]
         lam = ds.lam if cfg["lam"] is None else cfg["lam"]
         scales = DEFAULT_SCALES if cfg["fresh_scales"] is None else cfg["fresh_scales"]
 
         def fresh(epoch: int) -> FreshPairs:
-            return FreshPairs(scene, base, per_epoch, cfg["seed"], epoch, lam, derived["map_specs"], scales)
+            return FreshPairs(scenes, base, per_epoch, cfg["seed"], epoch, lam, derived["map_specs"], scales)
 
     t_train, n_seen = 0.0, 0
     for epoch in range(start, cfg["epochs"]):
@@ -467,8 +473,10 @@ def _train(cfg: dict, run: Path, state: dict | None, resume: bool, progress: boo
             subset = train_data if idx is None else Subset(train_data, idx)
         sampler = DistributedSampler(subset, num_replicas=world, rank=rank, shuffle=fresh is None, seed=cfg["seed"])
         sampler.set_epoch(epoch)
+        # Fresh pairs render in Rust's thread pool, which a forked worker would inherit locked: spawn.
+        context = "spawn" if fresh is not None and cfg["workers"] > 0 else None
         loader = DataLoader(subset, batch_size=cfg["batch_size"], sampler=sampler, num_workers=cfg["workers"],
-                            pin_memory=use_cuda, drop_last=True)
+                            pin_memory=use_cuda, drop_last=True, multiprocessing_context=context)
         net.train()
         lr = optimizer.param_groups[0]["lr"]
         losses = []
