@@ -9,7 +9,8 @@ one-epoch training on a small generated dataset: latency does not depend on the 
 logging off, on with every image, and on with every 10th image. Target ≥ 1000 Hz at 227×227.
 (3) The full loop with the ONNX SURF policy (render, SURF maps of the current image, network,
 kinematics). Target ≥ 60 Hz. Stage times are measured separately in the same run. Both also for
-the ``cpu`` preset's network, which resizes its input to 112×112 inside the model.
+the ``cpu`` preset's network, which resizes its input to 112×112 inside the model, and for the
+``servo`` preset's (``resnet18-half`` at 112×112), the one issue 11 deploys.
 (4) The same cpu-preset policy in the headless binary ``fusionservo-loop`` (release build, embedded
 Python): steps/s from two runs of N and 1 steps, so interpreter start and model load cancel.
 """
@@ -89,9 +90,13 @@ def main() -> None:
         runs = {size: train({"data": str(ds.root), "out": str(tmp / f"run{size}"), "preset": "cpu", "maps": ["surf"],
                              "input_size": size, "epochs": 1, "train_pairs_per_epoch": 16, "val_pairs": 8, "batch_size": 8,
                              "norm_pairs": 8, "progress": False}) for size in (227, 112)}
+        servo_run = train({"data": str(ds.root), "out": str(tmp / "run-servo"), "preset": "servo", "maps": ["surf"],
+                           "epochs": 1, "train_pairs_per_epoch": 16, "val_pairs": 8, "batch_size": 8, "norm_pairs": 8,
+                           "progress": False})
         run = runs[227]
         onnx_path, ts_path = export(run, "onnx"), export(run, "torchscript")
         cpu_policy = load_policy(export(runs[112], "onnx"))
+        servo_policy = load_policy(export(servo_run, "onnx"))
         _, model = load_run(run)
         model.eval()
         x = torch.rand(1, 8, 227, 227)
@@ -117,12 +122,16 @@ def main() -> None:
         # The cpu preset's networks resize their input to 112×112 inside the model.
         latency["onnxruntime, cpu preset (112 inside)"] = median_ms(lambda: cpu_policy._run(x.numpy()), args.repeat)
         loop["ONNX SURF policy, cpu preset"] = steps_per_s(scene, PolicyController(cpu_policy, "surf-onnx-112"), max(20, args.steps // 4))
+        # The servo preset: resnet18-half, also 112×112 inside.
+        latency["onnxruntime, servo preset (resnet18-half, 112)"] = median_ms(lambda: servo_policy._run(x.numpy()), args.repeat)
+        loop["ONNX SURF policy, servo preset"] = steps_per_s(scene, PolicyController(servo_policy, "surf-onnx-servo"),
+                                                             max(20, args.steps // 4))
         headless = binary_steps_per_s(scene, ds.root, Path(cpu_policy.path), max(20, args.steps // 4), tmp)
         if headless is not None:
             loop["fusionservo-loop, cpu preset policy"] = headless
     print("batch-1 latency, SURF ResNet-18 (8×227×227), median:")
     for k, v in latency.items():
-        print(f"  {k:<38}{v:8.2f} ms")
+        print(f"  {k:<48}{v:8.2f} ms")
     print("stage times, median:")
     for k, v in stages.items():
         print(f"  {k:<44}{v:8.3f} ms")

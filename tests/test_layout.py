@@ -33,8 +33,14 @@ def test_onnx_policy_runs_without_torch(tmp_path):
         from fusionservo.loop.servo import PolicyController
         p = load_policy({str(path)!r})
         h, w = p.image_size
-        twist = PolicyController(p)(np.zeros((h, w, 3), np.uint8), np.full((h, w, 3), 9, np.uint8))
+        a, b = np.zeros((h, w, 3), np.uint8), np.full((h, w, 3), 90, np.uint8)
+        twist = PolicyController(p)(a, b)
         assert np.shape(twist) == (6,) and np.isfinite(twist).all(), twist
+        anti = PolicyController(p, antisymmetric=True)
+        np.testing.assert_array_equal(anti(b, b), np.zeros(6))  # no command for two identical views
+        np.testing.assert_allclose(anti(a, b), -anti(b, a), atol=1e-7)
+        plain = PolicyController(p)
+        np.testing.assert_allclose(anti(a, b), (plain(a, b) - plain(b, a)) / 2, atol=1e-6)
         heavy = sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'torchvision'))
         print('HEAVY', heavy)
     """)

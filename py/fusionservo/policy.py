@@ -143,9 +143,22 @@ class Policy:
         return out
 
     def __call__(self, current_rgb: np.ndarray, desired_rgb: np.ndarray,
-                 maps: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None) -> np.ndarray:
-        """The twist ``(6,)`` float64 that drives the camera from ``current_rgb`` towards ``desired_rgb``."""
-        return np.asarray(self._run(self.input_array(current_rgb, desired_rgb, maps))[0], np.float64)
+                 maps: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+                 antisymmetric: bool = False) -> np.ndarray:
+        """The twist ``(6,)`` float64 that drives the camera from ``current_rgb`` towards ``desired_rgb``.
+
+        ``antisymmetric``: ``(f(current, desired) − f(desired, current)) / 2``, one batch of two. The
+        label law from the desired to the current view is the negated twist to first order
+        (``TΔ⁻¹``: ``t_h → −Rᵀt_h``, ``θu → −θu``), so this keeps what the network learned and
+        removes any output it gives for two identical views: the steady bias that leaves the loop
+        short of the goal (e.g. ωz ≈ −6e-3 rad/s, 1.5° at λ = 0.25, for one ``servo``-preset run).
+        """
+        x = self.input_array(current_rgb, desired_rgb, maps)
+        if not antisymmetric:
+            return np.asarray(self._run(x)[0], np.float64)
+        swapped = {k: (d, c) for k, (c, d) in dict(maps or {}).items()}
+        both = self._run(np.concatenate([x, self.input_array(desired_rgb, current_rgb, swapped)]))
+        return (np.asarray(both[0], np.float64) - np.asarray(both[1], np.float64)) / 2
 
 
 def load_policy(path: str | os.PathLike) -> Policy:

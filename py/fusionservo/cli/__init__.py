@@ -78,7 +78,7 @@ def _servo(args: argparse.Namespace) -> int:
     from ..loop.servo import LoopSettings, load_controller, run_servo
 
     scene = Scene.load(args.scene, args.size, args.pose, args.fov)
-    controllers = [load_controller(c, scene, args.map_smoothing) for c in args.controller]
+    controllers = [load_controller(c, scene, args.map_smoothing, args.antisymmetric) for c in args.controller]
     settings = LoopSettings(robot=args.robot, dt=args.dt, max_steps=args.max_steps)
     summary = run_servo(scene, controllers, args.out, episodes=args.episodes, seed=args.seed, scenario=args.scenario,
                         lam=args.lam, settings=settings, mcap=not args.no_mcap, progress=not args.quiet)
@@ -181,6 +181,8 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--max-steps", type=int, default=1000, help="step budget per episode (default 1000)")
     sv.add_argument("--map-smoothing", type=float, default=0.0,
                     help="α of the exponential average of each policy's current maps, in [0, 1) (default 0: off)")
+    sv.add_argument("--antisymmetric", action="store_true",
+                    help="run each policy on both image orders, (f(I, I*) − f(I*, I))/2: no output at the goal")
     sv.add_argument("--no-mcap", action="store_true", help="do not write MCAP episode logs")
     sv.add_argument("--quiet", action="store_true", help="no progress bar")
     sv.add_argument("--out", required=True, help="report folder")

@@ -123,14 +123,16 @@ class PolicyController:
     ``A_t`` alone: SURF keypoints near the detector's threshold appear and vanish from one 40 ms
     step to the next, and the average keeps that flicker out of the command (α = 0: off). The
     average restarts at :meth:`reset` (each episode) and whenever the desired image changes.
+    ``antisymmetric`` calls the policy on both image orders (:meth:`fusionservo.policy.Policy.__call__`).
     """
 
-    def __init__(self, policy, name: str | None = None, map_smoothing: float = 0.0):
+    def __init__(self, policy, name: str | None = None, map_smoothing: float = 0.0, antisymmetric: bool = False):
         if not (0.0 <= map_smoothing < 1.0):
             raise ValueError(f"map_smoothing must be in [0, 1), got {map_smoothing}")
         self.policy = policy
         self.name = name or Path(getattr(policy, "path", "policy")).name
         self.map_smoothing = float(map_smoothing)
+        self.antisymmetric = bool(antisymmetric)
         self._desired: tuple[bytes, dict] | None = None
         self._average: dict[str, np.ndarray] | None = None
 
@@ -140,7 +142,7 @@ class PolicyController:
 
     def __call__(self, current: np.ndarray, desired: np.ndarray) -> np.ndarray:
         if not self.policy.maps:
-            return self.policy(current, desired)
+            return self.policy(current, desired, antisymmetric=self.antisymmetric)
         key = hashlib.blake2b(desired.tobytes(), digest_size=16).digest()
         if self._desired is None or self._desired[0] != key:
             self._desired, self._average = (key, self.policy.maps_of(desired)), None
@@ -150,14 +152,15 @@ class PolicyController:
             now = {k: a * self._average[k] + (1 - a) * m for k, m in now.items()}
         self._average = now
         maps = {k: (np.rint(now[k]).astype(np.uint8), self._desired[1][k]) for k in self.policy.maps}
-        return self.policy(current, desired, maps)
+        return self.policy(current, desired, maps, antisymmetric=self.antisymmetric)
 
 
 #: Prefix of a coarse-to-fine controller spec: ``coarse-to-fine:POLICY_FILE``.
 COARSE_TO_FINE = "coarse-to-fine:"
 
 
-def load_controller(spec: str, scene: Scene | None = None, map_smoothing: float = 0.0) -> str | Callable:
+def load_controller(spec: str, scene: Scene | None = None, map_smoothing: float = 0.0,
+                    antisymmetric: bool = False) -> str | Callable:
     """A controller by name, as ``fusionservo servo --controller`` takes it:
 
     - ``pbvs`` / ``label`` / ``ibvs`` — the ground-truth oracles;
@@ -168,15 +171,15 @@ def load_controller(spec: str, scene: Scene | None = None, map_smoothing: float 
     - ``coarse-to-fine:PATH.onnx`` — that policy, then photometric servoing once the images are
       close (:class:`.coarse_to_fine.CoarseToFine`, its switch rule).
 
-    None but the oracles sees ground truth. ``map_smoothing`` goes to every policy's
-    :class:`PolicyController`.
+    None but the oracles sees ground truth. ``map_smoothing`` and ``antisymmetric`` go to every
+    policy's :class:`PolicyController`.
     """
     if spec in ORACLES:
         return spec
     if spec.endswith((".onnx", ".pt")) and not spec.startswith(COARSE_TO_FINE):
         from ..policy import load_policy
 
-        return PolicyController(load_policy(spec), spec, map_smoothing)
+        return PolicyController(load_policy(spec), spec, map_smoothing, antisymmetric)
     if spec == "photometric" or spec.startswith(COARSE_TO_FINE):
         if scene is None:
             raise ValueError(f"controller {spec!r} needs the scene (its intrinsics and plane depth)")
@@ -187,7 +190,7 @@ def load_controller(spec: str, scene: Scene | None = None, map_smoothing: float 
             return fine
         from .coarse_to_fine import CoarseToFine
 
-        coarse = load_controller(spec[len(COARSE_TO_FINE):], map_smoothing=map_smoothing)
+        coarse = load_controller(spec[len(COARSE_TO_FINE):], map_smoothing=map_smoothing, antisymmetric=antisymmetric)
         if isinstance(coarse, str) or not isinstance(coarse, PolicyController):
             raise ValueError(f"{spec!r}: the coarse stage must be a .onnx/.pt policy file")
         return CoarseToFine(coarse, fine, name=spec)
