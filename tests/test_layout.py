@@ -87,7 +87,8 @@ def test_fused_input_has_one_builder():
 
     for module in (policy, torch_data, fresh_pairs):
         src = inspect.getsource(module)
-        assert "stack_input(" in src and "np.concatenate(" not in src, module.__name__
+        # Building channels means turning H×W×3 images channel-first: only maps.stack does that.
+        assert "stack_input(" in src and "transpose(2, 0, 1)" not in src, module.__name__
     import numpy as np
 
     d, c = np.full((2, 3, 3), 1, np.uint8), np.full((2, 3, 3), 2, np.uint8)
