@@ -128,6 +128,15 @@ def test_ribeiro_is_glorot_initialized_and_refuses_pretrained(state_dicts):
         build("ribeiro", 8, pretrained=state_dicts["resnet18"][0])
 
 
+def test_half_width_resnet18_is_resnet18_at_half_the_channels(state_dicts):
+    half, full = build("resnet18-half", 8, input_size=64), build("resnet18", 8, input_size=64)
+    widths = [m.out_channels for m in half.modules() if isinstance(m, nn.Conv2d)]
+    assert widths == [m.out_channels // 2 for m in full.modules() if isinstance(m, nn.Conv2d)]
+    assert half(torch.rand(2, 8, 64, 64)).shape == (2, 6)
+    with pytest.raises(ValueError, match="no torchvision weights"):
+        build("resnet18-half", 8, pretrained=state_dicts["resnet18"][0])
+
+
 def test_scratch_models_record_nothing_downloaded(monkeypatch):
     # torchvision's weight download must never be reached.
     monkeypatch.setattr(torch.hub, "load_state_dict_from_url", lambda *a, **k: pytest.fail("download attempted"))
@@ -163,7 +172,7 @@ def test_build_rejects_bad_arguments():
         build("alexnet", 8, input_size=48)
     with pytest.raises(ValueError, match="no dropout"):
         build("resnet18", 8, dropout=0.5)
-    assert set(ARCHS) == {"resnet18", "alexnet", "ribeiro"}
+    assert set(ARCHS) == {"resnet18", "resnet18-half", "alexnet", "ribeiro"}
 
 
 @pytest.mark.parametrize("n_in,n_out", [((1, 1), (6, 6)), ((13, 15), (6, 6)), ((7, 5), (3, 4)), ((6, 6), (6, 6))])

@@ -141,8 +141,9 @@ class PolicyController:
         self._average = None
 
     def __call__(self, current: np.ndarray, desired: np.ndarray) -> np.ndarray:
+        extra = {"antisymmetric": True} if self.antisymmetric else {}  # plain policy callables need not know it
         if not self.policy.maps:
-            return self.policy(current, desired, antisymmetric=self.antisymmetric)
+            return self.policy(current, desired, **extra)
         key = hashlib.blake2b(desired.tobytes(), digest_size=16).digest()
         if self._desired is None or self._desired[0] != key:
             self._desired, self._average = (key, self.policy.maps_of(desired)), None
@@ -152,7 +153,7 @@ class PolicyController:
             now = {k: a * self._average[k] + (1 - a) * m for k, m in now.items()}
         self._average = now
         maps = {k: (np.rint(now[k]).astype(np.uint8), self._desired[1][k]) for k in self.policy.maps}
-        return self.policy(current, desired, maps, antisymmetric=self.antisymmetric)
+        return self.policy(current, desired, maps, **extra)
 
 
 #: Prefix of a coarse-to-fine controller spec: ``coarse-to-fine:POLICY_FILE``.
