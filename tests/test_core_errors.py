@@ -12,6 +12,9 @@ from __future__ import annotations
 
 import json
 import pickle
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -47,11 +50,12 @@ def _policy(current, desired):
 CASES = {
     "euler_to_matrix": (lambda f: f(np.zeros((2, 3))),
                         [lambda f: f(np.zeros((2, 4))), lambda f: f(np.zeros((2, 3), np.float32)), lambda f: f(np.zeros(3)),
-                         lambda f: f([[0.0, 0.0, 0.0]])]),
+                         lambda f: f([[0.0, 0.0, 0.0]]), lambda f: f(np.asfortranarray([[0.1, 0.2, 0.3], [0.4, 0.5, 0.6]]))]),
     "matrix_to_euler": (lambda f: f(ROT), [lambda f: f(np.ones((1, 8))), lambda f: f(ROT.astype(np.int64)), lambda f: f(2 * ROT)]),
     "pose_to_matrix": (lambda f: f(POSE6), [lambda f: f(np.ones((1, 5))), lambda f: f(POSE6.astype(np.float32))]),
     "matrix_to_pose": (lambda f: f(T16), [lambda f: f(np.ones((1, 12))), lambda f: f(T16.astype(np.int32))]),
-    "so3_exp": (lambda f: f(np.zeros((1, 3))), [lambda f: f(np.zeros((1, 2))), lambda f: f(np.zeros((1, 3), np.uint8))]),
+    "so3_exp": (lambda f: f(np.zeros((1, 3))), [lambda f: f(np.zeros((1, 2))), lambda f: f(np.zeros((1, 3), np.uint8)),
+                                                lambda f: f(np.array([[np.nan, 0.0, 0.0]])), lambda f: f(np.array([[1e308, 0.0, 0.0]]))]),
     "so3_log": (lambda f: f(ROT), [lambda f: f(np.ones((3, 3))), lambda f: f(ROT.astype(np.float32))]),
     "se3_exp": (lambda f: f(np.zeros((1, 6))), [lambda f: f(np.zeros((1, 7))), lambda f: f(np.zeros((1, 6), bool))]),
     "se3_log": (lambda f: f(T16), [lambda f: f(T16[:, :15].copy()), lambda f: f(T16.astype(np.float16))]),
@@ -59,9 +63,11 @@ CASES = {
                         [lambda f: f(T16, TWIST[:, :5].copy(), ONE), lambda f: f(T16, TWIST, ONE.astype(np.int64)),
                          lambda f: f(np.vstack([T16] * 3), np.vstack([TWIST] * 2), ONE)]),
     "label_velocity": (lambda f: f(T16, POSE6, ONE, False),
-                       [lambda f: f(T16, np.ones((1, 7)), ONE, True), lambda f: f(T16, POSE6, ONE.astype(np.float32), False)]),
+                       [lambda f: f(T16, np.ones((1, 7)), ONE, True), lambda f: f(T16, POSE6, ONE.astype(np.float32), False),
+                        lambda f: f(T16, POSE6, -ONE, False), lambda f: f(T16, POSE6, ONE * np.inf, True)]),
     "pbvs_velocity": (lambda f: f(T16, POSE6, ONE),
-                      [lambda f: f(np.ones((1, 12)), POSE6, ONE), lambda f: f(T16, POSE6, np.ones((1, 2)))]),
+                      [lambda f: f(np.ones((1, 12)), POSE6, ONE), lambda f: f(T16, POSE6, np.ones((1, 2))),
+                       lambda f: f(T16, POSE6, 0 * ONE)]),
     "saturate": (lambda f: f(TWIST, 1.0, 1.0), [lambda f: f(TWIST[:, :3].copy(), 1.0, 1.0), lambda f: f(TWIST, -1.0, 1.0),
                                                 lambda f: f(TWIST.astype(np.int8), 1.0, 1.0)]),
     "plane_homography": (lambda f: f(K.reshape(1, 9), T16, np.array([[0.0, 0.0, 1.0]]), ONE * 0.7),
@@ -71,9 +77,12 @@ CASES = {
                       [lambda f: f(PTS, PTS, np.ones((1, 3)), None, ONE, "current"),
                        lambda f: f(PTS, PTS, np.ones((1, 4), np.int64), None, ONE, "current"),
                        lambda f: f(PTS, PTS, np.ones((1, 4)), np.ones((1, 5)), ONE, "current"),
-                       lambda f: f(PTS, PTS, np.ones((1, 4)), None, ONE, "both")]),
+                       lambda f: f(PTS, PTS, np.ones((1, 4)), None, ONE, "both"),
+                       lambda f: f(PTS, PTS, np.ones((1, 4)), None, -ONE, "current"),
+                       lambda f: f(PTS, PTS, np.full((1, 4), 5e-324), None, ONE, "current")]),
     "render_views": (lambda f: f(SCENE, T16),
                      [lambda f: f(SCENE, np.ones((1, 9))), lambda f: f(SCENE, T16.astype(np.float32)),
+                      lambda f: f(SCENE, np.asfortranarray(np.vstack([T16, T16]))),
                       lambda f: f({**SCENE, "image": IMAGE[..., :2].copy()}, T16), lambda f: f({**SCENE, "k": K[:2]}, T16),
                       lambda f: f({**SCENE, "fill": np.zeros(4, np.uint8)}, T16),
                       lambda f: f({**SCENE, "image": IMAGE.astype(np.float64)}, T16),
@@ -82,17 +91,21 @@ CASES = {
     "dominant_color": (lambda f: f(IMAGE, 3, 0, 50),
                        [lambda f: f(IMAGE[..., :2].copy(), 3, 0, 50), lambda f: f(IMAGE.astype(np.int16), 3, 0, 50),
                         lambda f: f(IMAGE, -3, 0, 50), lambda f: f(IMAGE, 3, -1, 50), lambda f: f(GRAY, 3, 0, 50)]),
-    "surf_keypoints": (lambda f: f(GRAY), [lambda f: f(IMAGE), lambda f: f(GRAY.astype(np.float32)), lambda f: f(GRAY, 100.0, -1)]),
-    "hessian_response": (lambda f: f(GRAY, 9), [lambda f: f(GRAY, -9), lambda f: f(GRAY.astype(np.int32), 9), lambda f: f(IMAGE, 9)]),
+    "surf_keypoints": (lambda f: f(GRAY), [lambda f: f(IMAGE), lambda f: f(GRAY.astype(np.float32)), lambda f: f(GRAY, 100.0, -1),
+                                           lambda f: f(np.asfortranarray(GRAY))]),
+    "hessian_response": (lambda f: f(GRAY, 9), [lambda f: f(GRAY, -9), lambda f: f(GRAY.astype(np.int32), 9), lambda f: f(IMAGE, 9),
+                                                lambda f: f(np.asfortranarray(GRAY), 9), lambda f: f(GRAY, 9, W + 1)]),
     "point_map": (lambda f: f(np.array([[3.0, 4.0]]), H, W, 5, 1.0),
                   [lambda f: f(np.array([[3.0], [4.0]]), H, W, 5, 1.0), lambda f: f(np.array([[3, 4]]), H, W, 5, 1.0),
                    lambda f: f(np.array([3.0, 4.0]), H, W, 5, 1.0), lambda f: f(np.array([[3.0, 4.0]]), -1, W, 5, 1.0),
-                   lambda f: f(np.array([[3.0, 4.0]]), H, W, 4, 1.0)]),
-    "default_kernel_side": (lambda f: f(227, 227), [lambda f: f(-1, 227), lambda f: f(227, -5)]),
+                   lambda f: f(np.array([[3.0, 4.0]]), H, W, 4, 1.0), lambda f: f(np.array([[3.0, 4.0]]), 5000, 5000, 5, 1.0),
+                   lambda f: f(np.array([[3.0, 4.0]]), H, W, 4105, 1.0)]),
+    "default_kernel_side": (lambda f: f(227, 227), [lambda f: f(-1, 227), lambda f: f(227, -5), lambda f: f(2**62, 2**62)]),
     "surf_maps": (lambda f: f(GRAY[None], 5, 1.0),
                   [lambda f: f(GRAY, 5, 1.0), lambda f: f(GRAY[None].astype(np.float64), 5, 1.0),
                    lambda f: f(np.zeros((1, 0, 4), np.uint8), 5, 1.0), lambda f: f(GRAY[None], 5, 1.0, max_points=-1)]),
-    "ur5_forward": (lambda f: f(np.zeros((1, 6))), [lambda f: f(np.zeros((1, 5))), lambda f: f(np.zeros((1, 6), np.int64))]),
+    "ur5_forward": (lambda f: f(np.zeros((1, 6))), [lambda f: f(np.zeros((1, 5))), lambda f: f(np.zeros((1, 6), np.int64)),
+                                                    lambda f: f(np.full((1, 6), np.nan))]),
     "ur5_jacobian": (lambda f: f(np.zeros((1, 6))), [lambda f: f(np.zeros((1, 7))), lambda f: f(np.zeros(6))]),
     "loop_defaults": (lambda f: f(), []),
     "oracle_names": (lambda f: f(), []),
@@ -151,6 +164,46 @@ def test_bad_input_raises_value_error(name):
         # PanicException derives from BaseException, TypeError is not a ValueError: only a real
         # ValueError with a message gets here.
         assert type(err.value) is ValueError and str(err.value), f"{name} bad call {i}: {err.value!r}"
+
+
+#: Calls that aborted the interpreter (an allocation that cannot succeed), panicked or never
+#: returned (an SVD of a matrix with infinite entries) before issue 12; each runs in its own
+#: interpreter so that a regression fails this test instead of killing the run.
+FATAL = [
+    "_core.point_map(np.zeros((0, 2)), 2**31, 2**31, 3, 1.0)",
+    "_core.point_map(np.zeros((1, 2)), 4, 4, 2**61 + 1, 1.0)",
+    "_core.hessian_response(np.zeros((40, 40), np.uint8), 9, 2**40)",
+    "_core.hessian_response(np.zeros((40, 40), np.uint8), 9, 2**62)",
+    "_core.ibvs_velocity(np.full((1, 8), 1e300), np.zeros((1, 8)), np.ones((1, 4)), None, np.ones((1, 1)), 'current')",
+]
+
+
+def raises_value_error_alone(call: str) -> None:
+    """Runs ``call`` in a fresh interpreter and checks that it raised ``ValueError`` and nothing worse."""
+    code = f"import numpy as np\nfrom fusionservo import _core\ntry:\n    {call}\nexcept ValueError as e:\n    print('ValueError:', e)\n"
+    try:
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"{call} did not return within 60 s")
+    assert r.returncode == 0 and r.stdout.startswith("ValueError: "), f"exit {r.returncode}: {r.stdout}{r.stderr[-1500:]}"
+
+
+@pytest.mark.parametrize("call", FATAL)
+def test_no_abort_panic_or_hang(call):
+    raises_value_error_alone(call)
+
+
+OVERCOMMIT = Path("/proc/sys/vm/overcommit_memory")
+
+
+@pytest.mark.skipif(not OVERCOMMIT.exists() or OVERCOMMIT.read_text().strip() != "0",
+                    reason="relies on Linux's default heuristic overcommit refusing a 3 TB allocation")
+def test_render_views_beyond_memory_is_a_value_error():
+    # 2^18 views of 2048×2048×3 bytes: 3.3 TB, which the allocator refuses (it aborted before).
+    scene = ("{'image': np.zeros((2048, 2048, 3), np.uint8), 'k': np.array([[2e3, 0, 1023.5], [0, 2e3, 1023.5], [0, 0, 1]]), "
+             "'reference_pose': np.array([[1.0, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 0.7], [0, 0, 0, 1]]), "
+             "'normal_world': np.array([0.0, 0, 1]), 'distance_world': 0.0, 'fill': np.zeros(3, np.uint8)}")
+    raises_value_error_alone(f"s = {scene}; _core.render_views(s, np.tile(s['reference_pose'].reshape(1, 16), (2**18, 1)))")
 
 
 def test_point_map_of_n_by_1_points_names_the_expected_shape():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import onnx
@@ -124,7 +125,12 @@ def test_policy_refuses_mismatched_inputs(runs, tmp_path):
         load_policy(lonely)
     broken = tmp_path / "broken.onnx"
     broken.write_bytes(b"garbage")
-    sidecar_path(broken).write_text((runs["none"] / "export" / "model.onnx.json").read_text())
+    side = json.loads((runs["none"] / "export" / "model.onnx.json").read_text())
+    sidecar_path(broken).write_text(json.dumps(side))
+    with pytest.raises(ValueError, match="sha256 differs"):
+        load_policy(broken)
+    del side["sha256"]  # sidecars need not record it: onnxruntime still refuses the file
+    sidecar_path(broken).write_text(json.dumps(side))
     with pytest.raises(ValueError, match="not a loadable ONNX model"):
         load_policy(broken)
     with pytest.raises(ValueError, match="must be .onnx"):
@@ -144,3 +150,65 @@ def test_export_bad_input(runs, tmp_path):
     (tmp_path / "cfg-only" / "config.json").write_text("{not json")
     with pytest.raises(RunError, match="not valid JSON"):
         export(tmp_path / "cfg-only", "onnx")
+
+
+def test_a_bad_policy_sidecar_is_named_in_one_line(runs, tmp_path, capsys):
+    from fusionservo.cli import main
+
+    model = export(runs["none"], "onnx", tmp_path / "p.onnx")
+    side = sidecar_path(model)
+    good = json.loads(side.read_text())
+    cases = {"[1, 2]": "must hold a JSON object (a fusionservo policy sidecar), got a JSON list",
+             json.dumps({k: v for k, v in good.items() if k not in ("image_size", "map_specs")}): "lacks image_size, map_specs",
+             json.dumps({**good, "image_size": "abc"}): "has a malformed image_size",
+             json.dumps({**good, "in_channels": 8}): "records 8 input channels, but its images and maps make 6"}
+    for text, message in cases.items():
+        side.write_text(text)
+        with pytest.raises(ValueError, match=re.escape(message)):
+            load_policy(model)
+        assert main(["servo", "--size", "40", "--controller", str(model), "--quiet", "--out", str(tmp_path / "r")]) == 2
+        err = capsys.readouterr().err
+        assert str(side) in err and message in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "r").exists()
+
+
+def test_a_swapped_model_is_refused_at_load(runs, tmp_path):
+    model = export(runs["none"], "onnx", tmp_path / "p.onnx")
+    model.write_bytes(export(runs["surf"], "onnx", tmp_path / "other.onnx").read_bytes())
+    with pytest.raises(ValueError, match="not the model its sidecar p.onnx.json describes"):
+        load_policy(model)
+    side = json.loads(sidecar_path(model).read_text())
+    del side["sha256"]  # no digest to compare: the model still has to take the recorded input
+    sidecar_path(model).write_text(json.dumps(side))
+    with pytest.raises(ValueError, match=r"does not take the input its sidecar records, shape \(1, 6, 40, 40\)"):
+        load_policy(model)
+
+
+@pytest.mark.parametrize("prefix", ["", "coarse-to-fine:"])
+def test_servo_refuses_a_policy_for_another_image_size(runs, tmp_path, capsys, prefix):
+    from fusionservo.cli import main
+
+    model = export(runs["none"], "onnx", tmp_path / "p.onnx")
+    assert main(["servo", "--size", "32", "--controller", prefix + str(model), "--episodes", "1", "--max-steps", "3",
+                 "--quiet", "--out", str(tmp_path / "r")]) == 2
+    assert "takes 40×40 images (its training dataset's), the scene is 32×32" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
+
+def test_export_requires_the_extension_of_its_format(runs, tmp_path, capsys):
+    from fusionservo.cli import main
+
+    for fmt, name, suffix in (("onnx", "model.txt", ".onnx"), ("torchscript", "model.onnx", ".pt")):
+        assert main(["export", "--run", str(runs["none"]), "--format", fmt, "--out", str(tmp_path / name)]) == 2
+        err = capsys.readouterr().err
+        assert f"output file {tmp_path / name} must end in {suffix} for the {fmt} format" in err
+        assert not (tmp_path / name).exists()
+
+
+def test_export_errors_name_the_users_file_not_the_temporary_one(tmp_path):
+    target = tmp_path / "m.onnx"
+    target.mkdir()  # os.replace of the finished temporary file onto it fails
+    with pytest.raises(OSError) as e:
+        export_module(build("ribeiro", 6, input_size=32), torch.rand(2, 6, 32, 32), target, "onnx")
+    assert str(e.value) == f"cannot write {target}: Is a directory"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.onnx"]

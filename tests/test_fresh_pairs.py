@@ -87,13 +87,14 @@ def test_training_on_fresh_pairs_is_deterministic_and_runs_in_bf16(tmp_path):
         train({**base, "out": tmp_path / "bad", "fresh_scenes": "builtin:astronaut"})
 
 
-def test_several_scenes_take_turns_by_chunk():
+def test_several_scenes_mix_in_every_chunk():
     a, b = Scene.load("builtin:coffee", 40), Scene.load("builtin:astronaut", 40)
-    data = FreshPairs([a, b], PoseSampler(), 8, seed=0, epoch=0, lam=0.25, chunk=2)
-    assert data.scene_of.tolist() == [0, 0, 1, 1, 0, 0, 1, 1]
-    for k in (1, 2, 7):
+    data = FreshPairs([a, b], PoseSampler(), 8, seed=0, epoch=0, lam=0.25, chunk=3)
+    assert data.scene_of.tolist() == [0, 1, 0, 1, 0, 1, 0, 1]
+    for k in (1, 2, 4, 7):
         scene = (a, b)[data.scene_of[k]]
-        np.testing.assert_array_equal((data[k][0][:3] * 255).round().byte().numpy(),
-                                      scene.render(data.desired[k]).transpose(2, 0, 1))
+        x = (data[k][0] * 255).round().byte().numpy()
+        np.testing.assert_array_equal(x[:3], scene.render(data.desired[k]).transpose(2, 0, 1))
+        np.testing.assert_array_equal(x[3:6], scene.render(data.current[k]).transpose(2, 0, 1))
     with pytest.raises(ValueError, match="one image size"):
         FreshPairs([a, Scene.load("builtin:coffee", 32)], PoseSampler(), 4, 0, 0, 0.25)

@@ -294,3 +294,88 @@ class TestBadInput:
     def test_rejected_with_a_clear_message(self, fn, args, match):
         with pytest.raises(ValueError, match=match):
             fn(*args)
+
+
+class TestReliability:
+    """Issue 12: huge but finite input, gains, bool arrays and deep arrays give ValueError, never NaN."""
+
+    @pytest.mark.parametrize(
+        "call",
+        [
+            lambda: g.so3_exp([1e308, 0, 0]),
+            lambda: g.se3_exp([0, 0, 0, 1e200, 0, 0]),
+            lambda: g.integrate_twist(np.eye(4), np.ones(6) * 1e300, dt=1e10),
+            lambda: g.label_velocity([1e308, 0, 0, 0, 0, 0], [-1e308, 0, 0, 0, 0, 0]),
+            lambda: g.pbvs_velocity([100.0, 0, 0, 0, 0, 0], DESIRED, 1e308),
+            lambda: g.plane_homography(np.eye(3), g.se3_exp([1.0, 0, 0, 0, 0, 0]), [1.0, 0, 0], 5e-324),
+        ],
+    )
+    def test_overflow_is_a_value_error_not_nan(self, call):
+        with pytest.raises(ValueError, match=r"row 0 of .* gives a non-finite result \(float64 overflows\)"):
+            call()
+
+    def test_the_largest_finite_results_are_still_returned(self):
+        # No magnitude bound but overflow: 1e150 rad is a valid (if odd) rotation vector.
+        r = g.so3_exp([1e150, 0, 0])
+        np.testing.assert_allclose(r, Rotation.from_rotvec([1e150, 0, 0]).as_matrix(), atol=1e-12)
+        np.testing.assert_allclose(g.pose_to_matrix([1e300, 0, 0, 0, 0, 0])[0, 3], 1e300)
+
+    @pytest.mark.parametrize("lam", [-0.25, 0.0, -np.inf, np.nan, [0.25, -1.0]])
+    @pytest.mark.parametrize("law", [g.label_velocity, g.label_velocity_printed, g.pbvs_velocity])
+    def test_pose_laws_need_a_positive_gain(self, law, lam):
+        with pytest.raises(ValueError, match="lam must be"):
+            law(np.stack([INITIAL, INITIAL]), DESIRED, lam)
+        with pytest.raises(ValueError, match="lam must be"):  # an empty batch hides no bad gain
+            law(np.zeros((0, 6)), DESIRED, lam)
+
+    def test_ibvs_needs_a_positive_gain(self):
+        with pytest.raises(ValueError, match="lam must be a gain > 0, got -1.0"):
+            g.ibvs_velocity(np.zeros((4, 2)), np.ones((4, 2)) * 0.1, np.ones(4), -1.0)
+
+    def test_pair_dataset_refuses_bad_gains(self, tmp_path):
+        from fusionservo.data.dataset import generate
+        from fusionservo.data.scene import Scene
+        from fusionservo.data.torch_data import PairDataset
+
+        ds = generate(tmp_path / "ds", Scene.load("builtin:coffee", 32), n=6, progress=False)
+        for lam in (-1.0, 0.0, float("inf"), True):
+            with pytest.raises(ValueError, match="lam must be a finite number > 0"):
+                PairDataset(ds, "train", lam=lam)
+        # Finite in float64 but past float32, the labels' type.
+        with pytest.raises(ValueError, match="beyond float32"):
+            PairDataset(ds, "train", lam=1e300)
+        assert np.isfinite(PairDataset(ds, "train", lam=2.0).labels).all()
+
+    @pytest.mark.parametrize(
+        "call, name",
+        [
+            (lambda: g.so3_exp(np.array([True, False, True])), "theta_u"),
+            (lambda: g.pose_to_matrix(np.zeros(6, bool)), "pose"),
+            (lambda: g.integrate_twist(np.eye(4), np.zeros(6), True), "dt"),
+            (lambda: g.label_velocity(INITIAL, DESIRED, np.array(True)), "lam"),
+        ],
+    )
+    def test_bool_arrays_are_not_numbers(self, call, name):
+        with pytest.raises(ValueError, match=rf"{name} must be a numeric array, got booleans \(dtype bool\)"):
+            call()
+
+    def test_bool_speed_limit_is_not_a_number(self):
+        with pytest.raises(ValueError, match="v_max must be a finite number > 0, got True"):
+            g.saturate(np.zeros(6), True)
+
+    @pytest.mark.parametrize(
+        "call",
+        [
+            lambda: g.so3_exp(np.zeros((1,) * 40 + (3,))),
+            lambda: g.integrate_twist(np.eye(4), np.zeros((1,) * 40 + (6,)), 0.1),
+            lambda: g.label_velocity(np.zeros((1,) * 35 + (6,)), DESIRED),
+        ],
+    )
+    def test_too_many_dimensions_is_a_value_error(self, call):
+        with pytest.raises(ValueError, match=r"must have at most 32 dimensions, got (41|36)"):
+            call()
+
+    def test_32_dimensions_still_broadcast(self):
+        out = g.so3_exp(np.zeros((1,) * 31 + (3,)))
+        assert out.shape == (1,) * 31 + (3, 3)
+        np.testing.assert_array_equal(out.reshape(3, 3), np.eye(3))

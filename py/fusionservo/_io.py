@@ -3,6 +3,7 @@ atomically (a reader never sees half a file, a crash never leaves one under the 
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
@@ -20,9 +21,12 @@ SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
 
 
 def as_float_array(x: object, name: str) -> np.ndarray:
-    """``x`` as a float64 array, rejecting non-numeric dtypes and NaN or infinite entries."""
+    """``x`` as a float64 array, rejecting non-numeric dtypes (bool included) and NaN or infinite entries."""
     a = np.asarray(x)
-    if a.dtype == object or not (np.issubdtype(a.dtype, np.number) or a.dtype == np.bool_):
+    if a.dtype == np.bool_:
+        # True/False read as 1/0 would pass for coordinates: almost always a mask passed by mistake.
+        raise ValueError(f"{name} must be a numeric array, got booleans (dtype bool); convert them explicitly if meant as 0/1")
+    if a.dtype == object or not np.issubdtype(a.dtype, np.number):
         raise ValueError(f"{name} must be a numeric array, got dtype {a.dtype}")
     if np.iscomplexobj(a):
         raise ValueError(f"{name} must be real, got dtype {a.dtype}")
@@ -42,6 +46,10 @@ def split_trailing(a: np.ndarray, trailing: Sequence[tuple[int, ...]], name: str
     raise ValueError(f"{name} must have shape {wanted}, got {a.shape}")
 
 
+#: Most dimensions a batched input may have: ``np.broadcast_shapes`` raises ``RuntimeError`` beyond 32.
+MAX_BATCH_DIMS = 32
+
+
 def batch(arrays: Sequence[tuple[object, Sequence[tuple[int, ...]], str]]) -> tuple[tuple[int, ...], list[np.ndarray]]:
     """Validates several batched inputs and broadcasts their leading dimensions together.
 
@@ -51,6 +59,8 @@ def batch(arrays: Sequence[tuple[object, Sequence[tuple[int, ...]], str]]) -> tu
     parsed = []
     for value, trailing, name in arrays:
         a = as_float_array(value, name)
+        if a.ndim > MAX_BATCH_DIMS:
+            raise ValueError(f"{name} must have at most {MAX_BATCH_DIMS} dimensions, got {a.ndim} (shape {a.shape})")
         lead, item = split_trailing(a, trailing, name)
         parsed.append((a, lead, item, name))
     try:
@@ -66,10 +76,13 @@ def batch(arrays: Sequence[tuple[object, Sequence[tuple[int, ...]], str]]) -> tu
 
 
 def positive(value: float, name: str) -> float:
-    """``value`` as a finite float > 0."""
-    v = float(value)
-    if not (np.isfinite(v) and v > 0):
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    """``value`` as a finite float > 0 (not a bool)."""
+    try:
+        v = float(value) if not isinstance(value, (bool, np.bool_)) else None
+    except (TypeError, ValueError):
+        v = None
+    if v is None or not (np.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be a finite number > 0, got {repr(value) if isinstance(value, str) else value if v is None else v}")
     return v
 
 
@@ -131,6 +144,15 @@ def staged_folder(out: Path) -> Iterator[Path]:
         raise
 
 
+def sha256_file(path: str | os.PathLike) -> str:
+    """Hex SHA-256 of the file at ``path``, read in 8 MiB blocks (datasets, exported models, weights)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(1 << 23):
+            h.update(block)
+    return h.hexdigest()
+
+
 def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
     """Writes ``data`` to ``path`` through a hidden temporary file, fsync and ``os.replace``."""
     path = Path(path)
@@ -152,5 +174,6 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
 
 
 def write_json_atomic(path: str | os.PathLike, obj: object, default=None) -> None:
-    """JSON version of :func:`write_bytes_atomic`, indented, with a final newline."""
-    write_text_atomic(path, json.dumps(obj, indent=2, default=default) + "\n")
+    """JSON version of :func:`write_bytes_atomic`, indented, with a final newline; strict JSON
+    (a NaN or infinity is a ``ValueError``, not a file other readers reject)."""
+    write_text_atomic(path, json.dumps(obj, indent=2, default=default, allow_nan=False) + "\n")

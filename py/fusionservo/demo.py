@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._folders import check_replaceable, mark, output_lock
 from ._io import write_json_atomic
 from .loop.scenarios import SEED000_ONLINE
 
@@ -124,7 +125,8 @@ def _table(rows: list[list], header: list[str]) -> str:
 def run_demo(out: str | os.PathLike = "runs/demo", quick: bool = False, progress: bool = True,
              scene: str = "builtin:coffee") -> dict:
     """Runs the pipeline on ``scene`` (``builtin:NAME`` or an image file) into the report folder
-    ``out``; returns (and writes) ``summary.json``."""
+    ``out`` (new, empty or a demo report; locked against a second writer while the demo runs);
+    returns (and writes) ``summary.json``."""
     from .data.dataset import generate
     from .data.scene import Scene
     from .learn.evaluate import evaluate
@@ -138,38 +140,40 @@ def run_demo(out: str | os.PathLike = "runs/demo", quick: bool = False, progress
 
     budget = QUICK if quick else DemoBudget()
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    log: list[dict] = []
     the_scene = Scene.load(scene, budget.size)
-    law = _stage("label-law check (free camera)", log, label_law_check, out, duration=2.0 if quick else 30.0,
-                 scene=the_scene)
-    ds = _stage("generate", log, generate, out / "data", the_scene, n=budget.n_images, seed=0, progress=progress)
-    _stage("maps surf", log, compute_maps, ds, MapSpec("surf"), progress=progress)
-    models, offline = {}, {}
-    for name, maps in (("no-fusion", []), ("surf", ["surf"])):
-        cfg = {"data": str(ds.root), "out": str(out / "runs" / name), "preset": "servo", "maps": maps, "seed": 0,
-               "progress": progress, "resume": (out / "runs" / name / "checkpoint.pt").exists(), **dict(budget.train)}
-        run = _stage(f"train {name}", log, train, cfg)
-        offline[name] = _stage(f"evaluate {name}", log, evaluate, run, "test", progress=progress)
-        models[name] = _stage(f"export {name}", log, export, run, "onnx")
-    policies = {n: PolicyController(load_policy(models[n]), f"policy-{n}") for n in models}
-    photometric = PhotometricServo.for_scene(the_scene)
-    controllers = ["pbvs", photometric, *policies.values(),
-                   CoarseToFine(policies["no-fusion"], photometric, name="coarse-to-fine")]
-    settings = LoopSettings(max_steps=budget.max_steps)
-    servo_runs = {
-        "sampled": _stage("servo sampled starts", log, run_servo, the_scene, controllers, out / "servo-sampled",
-                          episodes=budget.episodes, seed=1000, settings=settings, progress=progress),
-        "seed000-online": _stage("servo seed 000 online", log, run_servo, the_scene, controllers, out / "servo-online",
-                                 scenario="seed000-online", settings=settings, progress=progress),
-    }
-    summary = {"scene": scene, "budget": {k: (dict(v) if k == "train" else v) for k, v in budget.__dict__.items()},
-               "quick": quick, "training": "the servo preset (learn.config) with the budget's train keys overriding it",
-               "label_law": law, "dataset": str(ds.root), "offline": offline,
-               "servo": {k: v["aggregate"] for k, v in servo_runs.items()}, "stages": log}
-    write_json_atomic(out / "summary.json", summary, default=float)
-    _write_index(out, summary, servo_runs)
-    return summary
+    check_replaceable(out, "demo report", overwrite=False)
+    with output_lock(out):
+        mark(out, "demo report")
+        log: list[dict] = []
+        law = _stage("label-law check (free camera)", log, label_law_check, out, duration=2.0 if quick else 30.0,
+                     scene=the_scene)
+        ds = _stage("generate", log, generate, out / "data", the_scene, n=budget.n_images, seed=0, progress=progress)
+        _stage("maps surf", log, compute_maps, ds, MapSpec("surf"), progress=progress)
+        models, offline = {}, {}
+        for name, maps in (("no-fusion", []), ("surf", ["surf"])):
+            cfg = {"data": str(ds.root), "out": str(out / "runs" / name), "preset": "servo", "maps": maps, "seed": 0,
+                   "progress": progress, "resume": (out / "runs" / name / "checkpoint.pt").exists(), **dict(budget.train)}
+            run = _stage(f"train {name}", log, train, cfg)
+            offline[name] = _stage(f"evaluate {name}", log, evaluate, run, "test", progress=progress)
+            models[name] = _stage(f"export {name}", log, export, run, "onnx")
+        policies = {n: PolicyController(load_policy(models[n]), f"policy-{n}") for n in models}
+        photometric = PhotometricServo.for_scene(the_scene)
+        controllers = ["pbvs", photometric, *policies.values(),
+                       CoarseToFine(policies["no-fusion"], photometric, name="coarse-to-fine")]
+        settings = LoopSettings(max_steps=budget.max_steps)
+        servo_runs = {
+            "sampled": _stage("servo sampled starts", log, run_servo, the_scene, controllers, out / "servo-sampled",
+                              episodes=budget.episodes, seed=1000, settings=settings, progress=progress),
+            "seed000-online": _stage("servo seed 000 online", log, run_servo, the_scene, controllers, out / "servo-online",
+                                     scenario="seed000-online", settings=settings, progress=progress),
+        }
+        summary = {"scene": scene, "budget": {k: (dict(v) if k == "train" else v) for k, v in budget.__dict__.items()},
+                   "quick": quick, "training": "the servo preset (learn.config) with the budget's train keys overriding it",
+                   "label_law": law, "dataset": str(ds.root), "offline": offline,
+                   "servo": {k: v["aggregate"] for k, v in servo_runs.items()}, "stages": log}
+        write_json_atomic(out / "summary.json", summary, default=float)
+        _write_index(out, summary, servo_runs)
+        return summary
 
 
 def _write_index(out: Path, summary: dict, servo_runs: dict) -> None:

@@ -5,9 +5,12 @@ coordinates into frame a. A *pose* is a world-frame camera pose ``wTc``, given e
 6-vector ``(x, y, z, φ, θ, ψ)`` with ``R = Rz(ψ)·Ry(θ)·Rx(φ)`` or as a 4×4 homogeneous
 matrix. A *twist* is ``(vx, vy, vz, ωx, ωy, ωz)`` expressed in the current camera frame.
 
-Every function is vectorized over leading batch dimensions (which broadcast together), runs in
-Rust, releases the GIL and uses all cores on large batches, and raises :class:`ValueError` for
-bad input (wrong shape, non-numeric dtype, NaN or infinite values, non-rigid matrices).
+Every function is vectorized over leading batch dimensions (at most 32, which broadcast
+together), runs in Rust, releases the GIL and uses all cores on large batches, and raises
+:class:`ValueError` for bad input (wrong shape, non-numeric or bool dtype, NaN or infinite values,
+non-rigid matrices, a gain λ ≤ 0). No function returns NaN or infinity: finite input so large that
+float64 overflows (``so3_exp([1e308, 0, 0])``) raises :class:`ValueError` naming the row, and
+there is no other magnitude bound (every finite result is returned).
 
 Which functions take which pose form:
 
@@ -25,7 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from . import _core
-from ._io import batch, positive
+from ._io import as_float_array, batch, positive
 
 __all__ = [
     "euler_to_matrix",
@@ -120,8 +123,17 @@ def integrate_twist(T: ArrayLike, twist: ArrayLike, dt: ArrayLike) -> np.ndarray
     return _core.integrate_twist(t, x, d).reshape(lead + (4, 4))
 
 
+def _gain(lam: ArrayLike) -> np.ndarray:
+    """``lam`` as a float array whose gains are all finite and > 0 (λ ≤ 0 stops or reverses a law),
+    checked before broadcasting so that an empty batch does not hide a bad gain."""
+    a = as_float_array(lam, "lam")
+    if (a <= 0).any():
+        raise ValueError(f"lam must be a gain > 0, got {a[a <= 0].flat[0]}")
+    return a
+
+
 def _pose_law(current: ArrayLike, desired: ArrayLike, lam: ArrayLike) -> tuple[tuple[int, ...], list[np.ndarray]]:
-    return batch([(current, _POSE, "current"), (desired, _POSE, "desired"), (lam, _SCALAR, "lam")])
+    return batch([(current, _POSE, "current"), (desired, _POSE, "desired"), (_gain(lam), _SCALAR, "lam")])
 
 
 def label_velocity(current: ArrayLike, desired: ArrayLike, lam: ArrayLike = 0.25) -> np.ndarray:
@@ -129,7 +141,8 @@ def label_velocity(current: ArrayLike, desired: ArrayLike, lam: ArrayLike = 0.25
 
     ``(R_Δ, t_h) = Tcurr⁻¹·Tdes``, ``v = +λ(t_h + [t_h]×θu)``, ``ω = +λθu``: the translation error
     obeys ``ṫ_h = −λ t_h`` exactly and θu decays exponentially. ``current`` and ``desired`` are
-    poses ``(..., 6)`` or ``(..., 4, 4)``; ``lam`` a scalar or ``(...)``. Returns twists ``(..., 6)``.
+    poses ``(..., 6)`` or ``(..., 4, 4)``; ``lam`` a gain > 0, scalar or ``(...)``, with no upper
+    bound but float64 overflow. Returns twists ``(..., 6)``.
     """
     lead, (c, d, gain) = _pose_law(current, desired, lam)
     return _core.label_velocity(c, d, gain, False).reshape(lead + (6,))
@@ -182,7 +195,7 @@ def ibvs_velocity(
         (points, [(n, 2)], "points"),
         (desired_points, [(n, 2)], "desired_points"),
         (depths, [(n,)], "depths"),
-        (lam, _SCALAR, "lam"),
+        (_gain(lam), _SCALAR, "lam"),
     ]
     if desired_depths is not None:
         specs.append((desired_depths, [(n,)], "desired_depths"))

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._io import read_json
+from ._io import read_json, sha256_file
 from .maps.stack import record_name, stack_input
 
 #: Version of the JSON sidecar ``<file>.json`` written beside every exported policy.
@@ -39,6 +39,33 @@ def sidecar_path(model_path: str | os.PathLike) -> Path:
     return p.with_name(p.name + ".json")
 
 
+#: Sidecar keys a policy is loaded from, beside ``kind`` and ``format_version``, and their JSON types.
+SIDECAR_KEYS = {"use_images": bool, "in_channels": int, "image_size": list, "map_specs": list}
+
+
+def _check_sidecar(spec: object, side: Path) -> dict:
+    """``spec`` if it is a policy sidecar this version reads, else a ``ValueError`` naming ``side``."""
+    if not isinstance(spec, dict):
+        raise ValueError(f"{side} must hold a JSON object (a fusionservo policy sidecar), got a JSON {type(spec).__name__}")
+    if spec.get("kind") != "fusionservo-policy" or spec.get("format_version") != SIDECAR_VERSION:
+        raise ValueError(f"{side} is not a fusionservo policy sidecar of format_version {SIDECAR_VERSION}")
+    missing = [k for k in SIDECAR_KEYS if k not in spec]
+    if missing:
+        raise ValueError(f"{side} lacks {', '.join(missing)}: export the run again with `fusionservo export`")
+    wrong = [k for k, t in SIDECAR_KEYS.items() if type(spec[k]) is not t]  # `type is`: JSON true is no int
+    if not wrong and not (len(spec["image_size"]) == 2 and all(type(v) is int and v > 0 for v in spec["image_size"])):
+        wrong = ["image_size"]
+    if not wrong and not all(isinstance(m, dict) and {"kind", "params"} <= set(m) and type(m.get("channels")) is int
+                             for m in spec["map_specs"]):
+        wrong = ["map_specs"]
+    if wrong:
+        raise ValueError(f"{side} has a malformed {', '.join(wrong)}: export the run again with `fusionservo export`")
+    channels = 6 * spec["use_images"] + 2 * sum(m["channels"] for m in spec["map_specs"])
+    if spec["in_channels"] != channels:
+        raise ValueError(f"{side} records {spec['in_channels']} input channels, but its images and maps make {channels}")
+    return spec
+
+
 class Policy:
     """A loaded exported network with the spec it was trained with; call it on one image pair."""
 
@@ -49,17 +76,31 @@ class Policy:
         if path.suffix not in (".onnx", ".pt"):
             raise ValueError(f"policy file must be .onnx (onnxruntime) or .pt (TorchScript), got {path.name}")
         side = sidecar_path(path)
-        spec = read_json(side, f"{path} has no sidecar {side.name}: export it with `fusionservo export`, "
-                               "which records the map spec the network was trained with")
-        if spec.get("kind") != "fusionservo-policy" or spec.get("format_version") != SIDECAR_VERSION:
-            raise ValueError(f"{side} is not a fusionservo policy sidecar of format_version {SIDECAR_VERSION}")
+        spec = _check_sidecar(read_json(side, f"{path} has no sidecar {side.name}: export it with `fusionservo export`, "
+                                              "which records the map spec the network was trained with"), side)
         if not spec["use_images"]:
             raise ValueError(f"{path} is a maps-only network (seed 001 Fig. 5, first stage), not a servoing policy")
+        if "sha256" in spec and sha256_file(path) != spec["sha256"]:
+            raise ValueError(f"{path} is not the model its sidecar {side.name} describes (its sha256 differs): "
+                             "the file was replaced or damaged; export the run again")
         self.path, self.spec = path, spec
         self.image_size = tuple(spec["image_size"])
         self.map_specs = list(spec["map_specs"])
         self.maps = [record_name(m) for m in self.map_specs]
         self._run = self._onnx() if path.suffix == ".onnx" else self._torchscript()
+        self._probe()
+
+    def _probe(self) -> None:
+        """Runs the network once on the input its sidecar records, so that a model that does not take
+        it (swapped, or another run's) is refused at load, not at every step of every episode."""
+        x = np.zeros((1, int(self.spec["in_channels"]), *self.image_size), np.float32)
+        try:
+            y = np.asarray(self._run(x))
+        except Exception as e:  # onnxruntime and torch raise their own types for a wrong input shape
+            raise ValueError(f"{self.path} does not take the input its sidecar records, shape {x.shape}: "
+                             f"{str(e).splitlines()[0][:200]}") from None
+        if y.shape != (1, 6):
+            raise ValueError(f"{self.path} returns shape {y.shape} for one input; a policy returns (1, 6) twists")
 
     def _onnx(self):
         import onnxruntime as ort

@@ -7,6 +7,9 @@ use nalgebra::{DMatrix, DVector, SMatrix};
 
 /// Relative threshold of the pseudo-inverse: singular values below `1e-6·σ_max` are dropped.
 pub const PINV_RELATIVE_THRESHOLD: f64 = 1e-6;
+/// Most implicit-shift QR sweeps of the SVD, well above LAPACK `dbdsqr`'s 6·n² = 216 for n = 6:
+/// without a cap nalgebra loops forever on a matrix it cannot reduce.
+const SVD_MAX_ITERATIONS: usize = 1000;
 
 /// Which features the interaction matrix is evaluated at.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -51,16 +54,20 @@ pub fn interaction_matrix(points: &[[f64; 2]], depths: &[f64]) -> DMatrix<f64> {
     l
 }
 
-/// Moore–Penrose pseudo-inverse, singular values below `relative_threshold·σ_max` treated as zero.
-pub fn pseudo_inverse(m: &DMatrix<f64>, relative_threshold: f64) -> DMatrix<f64> {
-    let svd = m.clone().svd(true, true);
+/// Moore–Penrose pseudo-inverse, singular values below `relative_threshold·σ_max` treated as zero;
+/// `None` when `m` is not finite or its SVD does not converge.
+pub fn pseudo_inverse(m: &DMatrix<f64>, relative_threshold: f64) -> Option<DMatrix<f64>> {
+    if m.iter().any(|x| !x.is_finite()) {
+        return None;
+    }
+    let svd = m.clone().try_svd(true, true, 5.0 * f64::EPSILON, SVD_MAX_ITERATIONS)?;
     let s_max = svd.singular_values.max();
     let cut = relative_threshold * s_max;
     let s_inv = svd.singular_values.map(|s| if s > cut && s > 0.0 { 1.0 / s } else { 0.0 });
     let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
         unreachable!("SVD computed with both U and Vᵀ")
     };
-    v_t.transpose() * DMatrix::from_diagonal(&s_inv) * u.transpose()
+    Some(v_t.transpose() * DMatrix::from_diagonal(&s_inv) * u.transpose())
 }
 
 /// IBVS twist `−λ L⁺ (s − s*)` for N ≥ 1 normalized points.
@@ -116,7 +123,14 @@ pub fn ibvs_velocity(
         2 * n,
         points.iter().zip(desired_points).flat_map(|(p, d)| [p[0] - d[0], p[1] - d[1]]),
     );
-    let v = pseudo_inverse(&l, PINV_RELATIVE_THRESHOLD) * e * (-lambda);
+    let l_pinv = pseudo_inverse(&l, PINV_RELATIVE_THRESHOLD).ok_or_else(|| {
+        GeometryError::NonFinite(
+            "the interaction matrix has no pseudo-inverse (non-finite entries or no SVD convergence); \
+             expected normalized points and depths of moderate magnitude"
+                .into(),
+        )
+    })?;
+    let v = l_pinv * e * (-lambda);
     Ok(Vec6::from_iterator(v.iter().copied()))
 }
 
@@ -140,14 +154,24 @@ mod tests {
     #[test]
     fn pseudo_inverse_of_full_rank_is_inverse() {
         let m = DMatrix::from_row_slice(2, 2, &[2.0, 1.0, 1.0, 3.0]);
-        assert!((pseudo_inverse(&m, 1e-6) * &m - DMatrix::identity(2, 2)).norm() < 1e-12);
+        assert!((pseudo_inverse(&m, 1e-6).unwrap() * &m - DMatrix::identity(2, 2)).norm() < 1e-12);
     }
 
     #[test]
     fn pseudo_inverse_drops_tiny_singular_values() {
         let m = DMatrix::from_row_slice(2, 2, &[1.0, 0.0, 0.0, 1e-9]);
-        let p = pseudo_inverse(&m, 1e-6);
+        let p = pseudo_inverse(&m, 1e-6).unwrap();
         assert!((p[(0, 0)] - 1.0).abs() < 1e-12 && p[(1, 1)] == 0.0);
+    }
+
+    #[test]
+    fn extreme_points_and_depths_are_errors_not_hangs() {
+        // x·y overflows in L for huge coordinates; 1/z overflows for a subnormal depth.
+        let huge = [[1e300, 1e300]; 4];
+        assert!(ibvs_velocity(&huge, &[[0.0, 0.0]; 4], &[1.0; 4], None, 1.0, Interaction::Current).is_err());
+        let tiny = [5e-324; 4];
+        assert!(ibvs_velocity(&[[0.1, 0.2]; 4], &[[0.0, 0.0]; 4], &tiny, None, 1.0, Interaction::Current).is_err());
+        assert!(pseudo_inverse(&DMatrix::from_element(2, 2, f64::NAN), 1e-6).is_none());
     }
 
     #[test]

@@ -1,5 +1,6 @@
 //! Row-wise batch evaluation shared by every vectorized binding.
 
+use crate::convert::contiguous;
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray2, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
@@ -17,7 +18,8 @@ pub struct Rows<'a> {
 }
 
 impl<'a> Rows<'a> {
-    /// Borrows `array`, checking that it is C-contiguous with `widths` columns (one of them).
+    /// Borrows `array`, checking that it is C-contiguous with `widths` columns (one of them) and
+    /// finite: no law is defined on NaN or infinity, so none may reach one.
     pub fn new(array: &'a PyReadonlyArray2<'_, f64>, name: &str, widths: &[usize]) -> PyResult<Self> {
         let [rows, width] = [array.shape()[0], array.shape()[1]];
         if !widths.contains(&width) {
@@ -25,9 +27,15 @@ impl<'a> Rows<'a> {
                 "{name} must have {widths:?} columns after flattening, got {width}"
             )));
         }
-        let data = array
-            .as_slice()
-            .map_err(|_| PyValueError::new_err(format!("{name} must be C-contiguous float64")))?;
+        let data = contiguous(array, name)?;
+        if let Some(k) = data.iter().position(|x| !x.is_finite()) {
+            return Err(PyValueError::new_err(format!(
+                "{name}[{}] must be finite, got {} in column {}",
+                k / width,
+                data[k],
+                k % width
+            )));
+        }
         Ok(Rows { data, width, rows })
     }
 
@@ -57,8 +65,10 @@ pub fn batch_len(names: &[&str], lens: &[usize]) -> PyResult<usize> {
 }
 
 /// Evaluates `f` on every row index into an N×M array, in parallel and without the GIL when
-/// N ≥ [`PARALLEL_MIN_ROWS`]. The first error stops the batch and becomes a `ValueError`.
-pub fn map_rows<'py, const M: usize, F>(py: Python<'py>, n: usize, f: F) -> PyResult<Bound<'py, PyArray2<f64>>>
+/// N ≥ [`PARALLEL_MIN_ROWS`]. The first error stops the batch and becomes a `ValueError`, and so
+/// does a row whose result is not finite: finite input that large overflows float64 (issue 12),
+/// and that row of `inputs` (the arguments' names) is reported instead of returning NaN.
+pub fn map_rows<'py, const M: usize, F>(py: Python<'py>, n: usize, inputs: &str, f: F) -> PyResult<Bound<'py, PyArray2<f64>>>
 where
     F: Fn(usize) -> Result<[f64; M], String> + Sync + Send,
 {
@@ -66,6 +76,11 @@ where
         let mut out = vec![0.0; n * M];
         let fill = |(i, row): (usize, &mut [f64])| -> Result<(), String> {
             row.copy_from_slice(&f(i)?);
+            if row.iter().any(|x| !x.is_finite()) {
+                return Err(format!(
+                    "row {i} of {inputs} gives a non-finite result (float64 overflows); expected values of smaller magnitude"
+                ));
+            }
             Ok(())
         };
         if n >= PARALLEL_MIN_ROWS {

@@ -80,10 +80,15 @@ pub fn mat4(a: &PyReadonlyArray2<'_, f64>, name: &str) -> PyResult<Mat4> {
     if a.shape() != [4, 4] {
         return Err(value_error(format!("{name} must be 4×4, got shape {:?}", a.shape())));
     }
-    Ok(Mat4::from_row_slice(a.as_slice().map_err(|_| value_error(format!("{name} must be C-contiguous")))?))
+    Ok(Mat4::from_row_slice(contiguous(a, name)?))
 }
 
-/// The values of a C-contiguous array, or a `ValueError` naming it.
+/// The values of a C-contiguous array, or a `ValueError` naming it. `as_slice` alone also
+/// accepts Fortran order, whose values would be read transposed.
 pub fn contiguous<'a, T: Element, D: Dimension>(a: &'a PyReadonlyArray<'_, T, D>, name: &str) -> PyResult<&'a [T]> {
-    a.as_slice().map_err(|_| value_error(format!("{name} must be C-contiguous, got strides {:?}", a.strides())))
+    let strides = || value_error(format!("{name} must be C-contiguous, got strides {:?}", a.strides()));
+    if !a.is_c_contiguous() {
+        return Err(strides());
+    }
+    a.as_slice().map_err(|_| strides())
 }

@@ -73,56 +73,56 @@ fn arr6(v: &Vec6) -> [f64; 6] {
 fn euler_to_matrix<'py>(py: Python<'py>, angles: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let angles = f64_2d(angles, "angles")?;
     let a = Rows::new(&angles, "angles", &[3])?;
-    map_rows(py, a.len(), |i| Ok(flat3(&euler::euler_to_matrix(&vec3(a.row(i))))))
+    map_rows(py, a.len(), "angles", |i| Ok(flat3(&euler::euler_to_matrix(&vec3(a.row(i))))))
 }
 
 #[pyfunction]
 fn matrix_to_euler<'py>(py: Python<'py>, r: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let r = f64_2d(r, "R")?;
     let r = Rows::new(&r, "R", &[9])?;
-    map_rows(py, r.len(), |i| Ok(arr3(&euler::matrix_to_euler(&rotation(r.row(i), "R", i)?))))
+    map_rows(py, r.len(), "R", |i| Ok(arr3(&euler::matrix_to_euler(&rotation(r.row(i), "R", i)?))))
 }
 
 #[pyfunction]
 fn pose_to_matrix<'py>(py: Python<'py>, pose: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let pose = f64_2d(pose, "pose")?;
     let p = Rows::new(&pose, "pose", &[6])?;
-    map_rows(py, p.len(), |i| Ok(flat4(&se3::pose_to_matrix(&vec6(p.row(i))))))
+    map_rows(py, p.len(), "pose", |i| Ok(flat4(&se3::pose_to_matrix(&vec6(p.row(i))))))
 }
 
 #[pyfunction]
 fn matrix_to_pose<'py>(py: Python<'py>, t: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let t = f64_2d(t, "T")?;
     let t = Rows::new(&t, "T", &[16])?;
-    map_rows(py, t.len(), |i| Ok(arr6(&se3::matrix_to_pose(&transform(t.row(i), "T", i)?))))
+    map_rows(py, t.len(), "T", |i| Ok(arr6(&se3::matrix_to_pose(&transform(t.row(i), "T", i)?))))
 }
 
 #[pyfunction]
 fn so3_exp<'py>(py: Python<'py>, theta_u: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let theta_u = f64_2d(theta_u, "theta_u")?;
     let w = Rows::new(&theta_u, "theta_u", &[3])?;
-    map_rows(py, w.len(), |i| Ok(flat3(&so3::exp(&vec3(w.row(i))))))
+    map_rows(py, w.len(), "theta_u", |i| Ok(flat3(&so3::exp(&vec3(w.row(i))))))
 }
 
 #[pyfunction]
 fn so3_log<'py>(py: Python<'py>, r: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let r = f64_2d(r, "R")?;
     let r = Rows::new(&r, "R", &[9])?;
-    map_rows(py, r.len(), |i| Ok(arr3(&so3::log(&rotation(r.row(i), "R", i)?))))
+    map_rows(py, r.len(), "R", |i| Ok(arr3(&so3::log(&rotation(r.row(i), "R", i)?))))
 }
 
 #[pyfunction]
 fn se3_exp<'py>(py: Python<'py>, xi: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let xi = f64_2d(xi, "xi")?;
     let x = Rows::new(&xi, "xi", &[6])?;
-    map_rows(py, x.len(), |i| Ok(flat4(&se3::exp(&vec6(x.row(i))))))
+    map_rows(py, x.len(), "xi", |i| Ok(flat4(&se3::exp(&vec6(x.row(i))))))
 }
 
 #[pyfunction]
 fn se3_log<'py>(py: Python<'py>, t: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let t = f64_2d(t, "T")?;
     let t = Rows::new(&t, "T", &[16])?;
-    map_rows(py, t.len(), |i| Ok(arr6(&se3::log(&transform(t.row(i), "T", i)?))))
+    map_rows(py, t.len(), "T", |i| Ok(arr6(&se3::log(&transform(t.row(i), "T", i)?))))
 }
 
 #[pyfunction]
@@ -137,9 +137,17 @@ fn integrate_twist<'py>(
     let dt = f64_2d(dt, "dt")?;
     let (t, x, dt) = (Rows::new(&t, "T", &[16])?, Rows::new(&twist, "twist", &[6])?, Rows::new(&dt, "dt", &[1])?);
     let n = batch_len(&["T", "twist", "dt"], &[t.len(), x.len(), dt.len()])?;
-    map_rows(py, n, |i| {
+    map_rows(py, n, "T, twist and dt", |i| {
         Ok(flat4(&se3::integrate_twist(&transform(t.row(i), "T", i)?, &vec6(x.row(i)), dt.row(i)[0])))
     })
+}
+
+/// Checks that every gain λ is > 0 (they are finite already): λ ≤ 0 stops or reverses a law.
+fn check_gains(lam: &Rows<'_>) -> PyResult<()> {
+    match (0..lam.len()).map(|i| lam.row(i)[0]).enumerate().find(|&(_, l)| l <= 0.0) {
+        Some((i, l)) => Err(value_error(format!("lam[{i}] must be a gain > 0, got {l}"))),
+        None => Ok(()),
+    }
 }
 
 /// The pose-based laws share their signature: two poses and a gain give a twist.
@@ -156,8 +164,9 @@ fn pose_law<'py>(
     let c = Rows::new(&current, "current", &[6, 16])?;
     let d = Rows::new(&desired, "desired", &[6, 16])?;
     let l = Rows::new(&lam, "lam", &[1])?;
+    check_gains(&l)?;
     let n = batch_len(&["current", "desired", "lam"], &[c.len(), d.len(), l.len()])?;
-    map_rows(py, n, |i| {
+    map_rows(py, n, "current, desired and lam", |i| {
         let (tc, td) = (transform(c.row(i), "current", i)?, transform(d.row(i), "desired", i)?);
         Ok(arr6(&law(&tc, &td, l.row(i)[0])))
     })
@@ -196,7 +205,7 @@ fn saturate<'py>(
     let twist = f64_2d(twist, "twist")?;
     saturation::saturate(&Vec6::zeros(), v_max, w_max).map_err(value_error)?;
     let x = Rows::new(&twist, "twist", &[6])?;
-    map_rows(py, x.len(), |i| {
+    map_rows(py, x.len(), "twist", |i| {
         saturation::saturate(&vec6(x.row(i)), v_max, w_max).map(|s| arr6(&s)).map_err(|e| err("twist", i, e))
     })
 }
@@ -216,7 +225,7 @@ fn plane_homography<'py>(
     let (k, t) = (Rows::new(&k, "K", &[9])?, Rows::new(&c2_t_c1, "c2Tc1", &[16])?);
     let (nv, d) = (Rows::new(&n, "n", &[3])?, Rows::new(&d, "d", &[1])?);
     let len = batch_len(&["K", "c2Tc1", "n", "d"], &[k.len(), t.len(), nv.len(), d.len()])?;
-    map_rows(py, len, |i| {
+    map_rows(py, len, "K, c2Tc1, n and d", |i| {
         let t = Mat4::from_row_slice(t.row(i));
         homography::plane_homography(&mat3(k.row(i)), &t, &vec3(nv.row(i)), d.row(i)[0])
             .map(|h| flat3(&h))
@@ -247,11 +256,12 @@ fn ibvs_velocity<'py>(
     let desired_depths = desired_depths.map(|a| f64_2d(a, "desired_depths")).transpose()?;
     let zd = desired_depths.as_ref().map(|a| Rows::new(a, "desired_depths", &[n_points])).transpose()?;
     let l = Rows::new(&lam, "lam", &[1])?;
+    check_gains(&l)?;
     let mut lens = vec![s.len(), sd.len(), z.len(), l.len()];
     lens.extend(zd.as_ref().map(Rows::len));
     let n = batch_len(&["points", "desired_points", "depths", "lam", "desired_depths"], &lens)?;
     let pairs = |row: &[f64]| row.chunks_exact(2).map(|p| [p[0], p[1]]).collect::<Vec<_>>();
-    map_rows(py, n, |i| {
+    map_rows(py, n, "points, desired_points, depths and lam", |i| {
         let v = ibvs(&pairs(s.row(i)), &pairs(sd.row(i)), z.row(i), zd.as_ref().map(|r| r.row(i)), l.row(i)[0], kind)
             .map_err(|e| err("ibvs_velocity", i, e))?;
         Ok(arr6(&v))

@@ -1,5 +1,6 @@
 //! `fusionservo._core`: the PyO3 bindings of the Rust crates. Thin by design: it checks array
-//! shapes at the border, releases the GIL on large batches and maps every error to `ValueError`.
+//! shapes, layouts and finiteness at the border, releases the GIL on large batches and maps
+//! every error to `ValueError` — a non-finite result and a size that cannot be allocated included.
 //! The user API, with docstrings and input validation, is the Python package `fusionservo`.
 
 mod batch;

@@ -31,7 +31,7 @@ fn joints(row: &[f64]) -> [f64; 6] {
 fn ur5_forward<'py>(py: Python<'py>, q: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let q = f64_2d(q, "q")?;
     let q = Rows::new(&q, "q", &[6])?;
-    map_rows(py, q.len(), |i| {
+    map_rows(py, q.len(), "q", |i| {
         let mut out = [0.0; 16];
         out.copy_from_slice(ur5::forward(&joints(q.row(i))).transpose().as_slice());
         Ok(out)
@@ -42,7 +42,7 @@ fn ur5_forward<'py>(py: Python<'py>, q: &Bound<'py, PyAny>) -> PyResult<Bound<'p
 fn ur5_jacobian<'py>(py: Python<'py>, q: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let q = f64_2d(q, "q")?;
     let q = Rows::new(&q, "q", &[6])?;
-    map_rows(py, q.len(), |i| {
+    map_rows(py, q.len(), "q", |i| {
         let mut out = [0.0; 36];
         out.copy_from_slice(ur5::jacobian(&joints(q.row(i))).transpose().as_slice());
         Ok(out)

@@ -6,7 +6,7 @@ use crate::geometry::f64_2d;
 use crate::scene::SceneArg;
 use fusionservo_core::Mat4;
 use fusionservo_vision::background;
-use fusionservo_vision::integral::IntegralImage;
+use fusionservo_vision::integral::{IntegralImage, MAX_PIXELS};
 use fusionservo_vision::point_map::{default_kernel_side as kernel_side, GaussianKernel};
 use fusionservo_vision::surf::{self, hessian_response as response, Normalization, SurfParams};
 use numpy::ndarray::{Array1, Array2, Array3, Array4, Ix2, Ix3};
@@ -22,6 +22,36 @@ fn params(hessian_threshold: f64, n_octaves: i128, n_octave_layers: i128) -> PyR
     };
     p.validate().map_err(value_error)?;
     Ok(p)
+}
+
+/// A map or image size `height × width` of at most [`MAX_PIXELS`], the detector's own limit: a
+/// larger request would fail its allocation and abort the interpreter instead of raising.
+fn image_size(height: i128, width: i128) -> PyResult<(usize, usize)> {
+    let (height, width) = (unsigned::<usize>(height, "height")?, unsigned::<usize>(width, "width")?);
+    match height.checked_mul(width) {
+        Some(n) if n <= MAX_PIXELS => Ok((height, width)),
+        _ => Err(value_error(format!("height × width must be at most {MAX_PIXELS} pixels, got {height}×{width}"))),
+    }
+}
+
+/// The Gaussian stamp of side `f_s` and std `f_sd`; its `f_s²` pixels are bounded as an image's.
+fn kernel(f_s: i128, f_sd: f64) -> PyResult<GaussianKernel> {
+    let side = unsigned::<usize>(f_s, "f_s")?;
+    if side.checked_mul(side).is_none_or(|n| n > MAX_PIXELS) {
+        return Err(value_error(format!("f_s must be at most {} (f_s² ≤ {MAX_PIXELS} pixels), got {side}", MAX_PIXELS.isqrt())));
+    }
+    GaussianKernel::new(side, f_sd).map_err(value_error)
+}
+
+/// A zeroed buffer of `count` bytes (`None`: their count overflowed) holding `what`, or a
+/// `ValueError` when it cannot be allocated: `vec!` would abort the interpreter instead.
+fn zeroed(count: Option<usize>, what: &str) -> PyResult<Vec<u8>> {
+    let too_large = || value_error(format!("{what} do not fit in memory ({} bytes)", count.map_or_else(|| "over 2^64".to_string(), |n| n.to_string())));
+    let n = count.ok_or_else(too_large)?;
+    let mut buffer = Vec::new();
+    buffer.try_reserve_exact(n).map_err(|_| too_large())?;
+    buffer.resize(n, 0);
+    Ok(buffer)
 }
 
 /// The pixels of a C-contiguous H×W uint8 grey image with its width and height.
@@ -60,7 +90,12 @@ fn hessian_response<'py>(
     let (data, w, h) = gray_slice(&gray)?;
     let integral = IntegralImage::new(data, w, h).map_err(value_error)?;
     let norm = if paper_normalization { Normalization::FilterArea } else { Normalization::LobeMean };
-    let layer = response(&integral, unsigned(filter_size, "filter_size")?, unsigned(step, "step")?, norm).map_err(value_error)?;
+    let step = unsigned::<usize>(step, "step")?;
+    // Past the longer side every step samples one point per axis, but the detector's scratch grows with it.
+    if step > w.max(h) {
+        return Err(value_error(format!("step must be at most {} (the image's longer side), got {step}", w.max(h))));
+    }
+    let layer = response(&integral, unsigned(filter_size, "filter_size")?, step, norm).map_err(value_error)?;
     let det = Array2::from_shape_vec((layer.rows(), layer.cols()), layer.det().to_vec()).map_err(value_error)?;
     Ok(det.into_pyarray(py))
 }
@@ -75,8 +110,8 @@ fn point_map<'py>(
     f_s: i128,
     f_sd: f64,
 ) -> PyResult<Bound<'py, PyArray2<u8>>> {
-    let (height, width) = (unsigned::<usize>(height, "height")?, unsigned::<usize>(width, "width")?);
-    let kernel = GaussianKernel::new(unsigned(f_s, "f_s")?, f_sd).map_err(value_error)?;
+    let (height, width) = image_size(height, width)?;
+    let kernel = kernel(f_s, f_sd)?;
     let points = f64_2d(points, "points")?;
     if points.shape()[1] != 2 {
         return Err(value_error(format!("points must be N×2 pixel coordinates (x, y), got shape {:?}", points.shape())));
@@ -90,7 +125,8 @@ fn point_map<'py>(
 /// the shorter side, at least 3 (seed 000's f_s = 73 at 1280×730).
 #[pyfunction]
 fn default_kernel_side(width: i128, height: i128) -> PyResult<usize> {
-    Ok(kernel_side(unsigned(width, "width")?, unsigned(height, "height")?))
+    let (height, width) = image_size(height, width)?;
+    Ok(kernel_side(width, height))
 }
 
 /// SURF point maps of N grey images (seed 000 Alg. 1), in parallel without the GIL.
@@ -108,7 +144,7 @@ fn surf_maps<'py>(
     max_points: Option<i128>,
 ) -> PyResult<Bound<'py, PyArray3<u8>>> {
     let p = params(hessian_threshold, n_octaves, n_octave_layers)?;
-    let kernel = GaussianKernel::new(unsigned(f_s, "f_s")?, f_sd).map_err(value_error)?;
+    let kernel = kernel(f_s, f_sd)?;
     let max_points: usize = max_points.map_or(Ok(usize::MAX), |m| unsigned(m, "max_points"))?;
     let grays = array::<u8, Ix3>(grays, "grays")?;
     let (n, h, w) = (grays.shape()[0], grays.shape()[1], grays.shape()[2]);
@@ -142,7 +178,7 @@ fn render_views<'py>(py: Python<'py>, scene: &Bound<'py, PyAny>, poses: &Bound<'
     }
     let mats: Vec<Mat4> = contiguous(&poses, "poses")?.chunks_exact(16).map(Mat4::from_row_slice).collect();
     let (h, w) = (scene.height(), scene.width());
-    let mut out = vec![0u8; mats.len() * h * w * 3];
+    let mut out = zeroed(mats.len().checked_mul(h * w * 3), &format!("{} views of {h}×{w}×3 bytes", mats.len()))?;
     py.detach(|| scene.render_batch(&mats, &mut out)).map_err(value_error)?;
     Ok(Array4::from_shape_vec((mats.len(), h, w, 3), out).map_err(value_error)?.into_pyarray(py))
 }

@@ -8,3 +8,6 @@ pub mod planar_scene;
 pub mod point_map;
 pub mod surf;
 pub mod warp;
+
+#[cfg(test)]
+mod test_images;

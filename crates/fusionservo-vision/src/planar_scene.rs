@@ -150,16 +150,8 @@ mod tests {
     use fusionservo_core::homography::plane_in_camera;
     use fusionservo_core::se3::pose_to_matrix;
     use fusionservo_core::{GeometryError, Vec6};
-    use rand_pcg::rand_core::{Rng, SeedableRng};
-    use rand_pcg::Pcg64Mcg;
+    use crate::test_images::{noise, FILL};
 
-    const FILL: [u8; 3] = [7, 200, 31];
-
-    fn noise(width: usize, height: usize, seed: u64) -> Vec<u8> {
-        let mut bytes = vec![0u8; width * height * 3];
-        Pcg64Mcg::seed_from_u64(seed).fill_bytes(&mut bytes);
-        bytes
-    }
 
     /// 96×80 view of the table plane z = 0, from 0.75 m above, looking down.
     fn camera(delta: [f64; 6]) -> Mat4 {

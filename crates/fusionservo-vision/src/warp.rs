@@ -456,16 +456,10 @@ mod tests {
     use super::*;
     use fusionservo_core::Vec3;
     use proptest::prelude::*;
+    use crate::test_images::{noise, FILL};
     use rand_pcg::rand_core::{Rng, SeedableRng};
     use rand_pcg::Pcg64Mcg;
 
-    const FILL: [u8; 3] = [7, 200, 31];
-
-    fn noise(width: usize, height: usize, seed: u64) -> Vec<u8> {
-        let mut bytes = vec![0u8; width * height * 3];
-        Pcg64Mcg::seed_from_u64(seed).fill_bytes(&mut bytes);
-        bytes
-    }
 
     fn warp(reference: &[u8], w: usize, h: usize, hm: &Mat3, ow: usize, oh: usize) -> Vec<u8> {
         let mut out = vec![0; ow * oh * 3];

@@ -29,11 +29,12 @@ def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
 def _generate(args: argparse.Namespace) -> int:
     import math
 
-    from ..data.dataset import generate
+    from ..data.dataset import check_resources, generate
     from ..data.sampler import PoseSampler
     from ..data.scene import Scene
 
     deg = math.pi / 180
+    check_resources(args.n, args.size, args.out)  # before the photograph is resized to --size
     scene = Scene.load(args.scene, args.size, args.pose, args.fov,
                        kmeans={"k": args.kmeans_k, "seed": args.kmeans_seed, "max_iter": 50})
     sampler = PoseSampler(
@@ -194,17 +195,36 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where Ctrl-C would be so that a command stops the same clean way."""
+
+
+def _on_sigterm(signum, frame) -> None:
+    raise Terminated()
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the console script; bad input exits 2 with a one-line message."""
+    """Entry point of the console script; bad input exits 2 with a one-line message, Ctrl-C exits
+    130 and SIGTERM 143 (the shell's statuses) once the command has written what it had completed."""
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        args = build_parser().parse_args(argv)
-    except SystemExit as e:  # usage errors and --help: the parser has printed its one line
-        return int(e.code or 0)
-    try:
-        return args.func(args)
-    except (ValueError, OSError) as e:
-        print(f"fusionservo {args.command}: error: {e}", file=sys.stderr)
-        return 2
+        try:
+            args = build_parser().parse_args(argv)
+        except SystemExit as e:  # usage errors and --help: the parser has printed its one line
+            return int(e.code or 0)
+        try:
+            return args.func(args)
+        except (ValueError, OSError) as e:
+            print(f"fusionservo {args.command}: error: {e}", file=sys.stderr)
+            return 2
+    except KeyboardInterrupt as e:
+        terminated = isinstance(e, Terminated)
+        print(f"fusionservo: {'terminated' if terminated else 'interrupted'}", file=sys.stderr)
+        return 143 if terminated else 130
 
 
 if __name__ == "__main__":

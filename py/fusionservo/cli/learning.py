@@ -23,6 +23,8 @@ def _overrides(args: argparse.Namespace) -> dict:
     cfg = {key: getattr(args, name) for name, key in keys.items() if getattr(args, name) is not None}
     if args.maps_only:
         cfg["use_images"] = False
+    if args.fresh_scenes:
+        cfg["fresh_scenes"] = [s.strip() for s in args.fresh_scenes.split(",") if s.strip()]
     return cfg
 
 
@@ -30,7 +32,7 @@ def _train(args: argparse.Namespace) -> int:
     from ..learn.train import dist_env, train
 
     config = {"data": args.data, "out": args.out, "preset": args.preset, "maps": args.maps, **_overrides(args),
-              "resume": args.resume, "progress": not args.quiet}
+              "resume": args.resume, "progress": not args.quiet, "allow_dataset_change": args.allow_dataset_change}
     run = train(config)
     if dist_env()[0] == 0:
         print(json.dumps(json.loads((run / "summary.json").read_text()), indent=2))
@@ -51,6 +53,15 @@ def _export(args: argparse.Namespace) -> int:
 
     path = export(args.run, args.format, args.out)
     print(json.dumps({"file": str(path), **json.loads(sidecar_path(path).read_text())}, indent=2))
+    return 0
+
+
+def _dagger(args: argparse.Namespace) -> int:
+    from ..learn.dagger import dagger
+
+    run = dagger(args.run, args.out, starts=args.starts, steps=args.steps, every=args.every, epochs=args.epochs,
+                 lr=args.lr, seed=args.seed, scenario=args.scenario, progress=not args.quiet)
+    print(json.dumps(json.loads((run / "summary.json").read_text()), indent=2))
     return 0
 
 
@@ -102,6 +113,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="paper: seed 000 Table 1; paper-alexnet: seed 001; cpu: ≤ 15 min on 2 cores (default)")
     tr.add_argument("--out", required=True, help="run folder")
     tr.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    tr.add_argument("--allow-dataset-change", action="store_true",
+                    help="with --resume: continue although the dataset changed since the run started")
     tr.add_argument("--seed", type=int, help="seed of every random draw (default 0)")
     tr.add_argument("--pretrained", help="local torchvision-format state dict of the RGB network (never downloaded)")
     tr.add_argument("--epochs", type=int, help="override the preset's number of epochs")
@@ -109,6 +122,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     tr.add_argument("--lr", type=float, help="override the preset's initial learning rate")
     tr.add_argument("--input-size", type=int, help="override the side the network resizes its input to")
     tr.add_argument("--pairs-per-epoch", type=int, help="override the training pairs drawn per epoch")
+    tr.add_argument("--fresh-scenes", help="comma-separated photographs (builtin:NAME or files) the servo preset's fresh "
+                    "pairs are rendered from, e.g. builtin:astronaut,builtin:chelsea (default: the dataset's scene)")
     tr.add_argument("--maps-only", action="store_true", help="train on the maps alone (seed 001 Fig. 5, first stage)")
     tr.add_argument("--stage1-run", help="maps-only run whose first layer initializes the map channels (Fig. 5)")
     tr.add_argument("--workers", type=int, help="data-loader worker processes")
@@ -130,6 +145,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ex.add_argument("--format", choices=["onnx", "torchscript"], default="onnx", help="format (default onnx)")
     ex.add_argument("--out", help="output file (default RUN/export/model.onnx or model.pt)")
     ex.set_defaults(func=_export)
+
+    dg = subparsers.add_parser("dagger", help="one DAgger round: roll a servo policy out, fine-tune it on the states it visits")
+    dg.add_argument("--run", required=True, help="run folder of a servo-preset policy (fresh pairs)")
+    dg.add_argument("--out", required=True, help="run folder of the fine-tuned policy")
+    dg.add_argument("--starts", type=int, default=60, help="closed-loop rollouts (default 60, start seed 2000)")
+    dg.add_argument("--steps", type=int, default=500, help="steps per rollout (default 500)")
+    dg.add_argument("--every", type=int, default=10, help="keep every N-th visited pose (default 10)")
+    dg.add_argument("--scenario", choices=("sampled", "wide", "large"), default="sampled",
+                    help="start-pose spread of the rollouts (default sampled)")
+    dg.add_argument("--epochs", type=int, default=3, help="fine-tuning epochs (default 3)")
+    dg.add_argument("--lr", type=float, default=1e-4, help="constant fine-tuning learning rate (default 1e-4)")
+    dg.add_argument("--seed", type=int, default=1, help="seed of the fresh pairs mixed in (default 1)")
+    dg.add_argument("--quiet", action="store_true", help="no progress bars")
+    dg.set_defaults(func=_dagger)
 
     ab = subparsers.add_parser("ablate", help="train and evaluate a grid of configs over seeds; mean ± std table")
     ab.add_argument("--grid", required=True, help='JSON {"base": {...}, "configs": [{"name": ..., ...}, ...]}')

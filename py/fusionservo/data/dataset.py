@@ -10,6 +10,10 @@ Layout of a dataset folder ``DIR`` (format version 1):
 - ``pairs_train.npy``, ``pairs_val.npy``, ``pairs_test.npy`` — ``int32`` M×2 ``(desired, current)``;
 - ``reference.png`` and ``samples/*.png`` for people to look at.
 
+``dataset.json`` also records ``digests``, the SHA-256 of every ``.npy`` file: a rerun with the
+same parameters verifies them instead of trusting damaged files, and :func:`fingerprint` (kept
+by every training run) tells one dataset from another regenerated in its place.
+
 The folder is assembled under a hidden temporary name beside ``DIR`` and renamed into place
 only when complete, so an interrupted run never leaves a dataset that loads; a rerun clears the
 leftovers and starts again. The same parameters give byte-identical files.
@@ -17,15 +21,18 @@ leftovers and starts again. The same parameters give byte-identical files.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .. import geometry as g
-from .._io import staged_folder
+from .._folders import check_replaceable, clear_leftovers, output_lock
+from .._io import sha256_file, staged_folder
 from .pairs import SPLITS, split_pairs
 from .sampler import PoseSampler
 from .scene import DEFAULT_POSE, DEFAULT_SCENE, DEFAULT_SIZE, Scene, scene_from_description
@@ -40,6 +47,11 @@ FILES = {
 }
 N_SAMPLE_PNGS = 8
 RENDER_CHUNK = 64
+#: The arrays whose SHA-256 ``dataset.json`` records.
+DIGESTED = ("images", "poses", *(f"pairs_{s}" for s in SPLITS))
+#: Bytes the renderer holds per pixel of a scene beside the photograph (RGB, float k-means
+#: features, a rendered chunk): the up-front memory check of :func:`check_resources`.
+BYTES_PER_SCENE_PIXEL = 3 + 12 + 3 * RENDER_CHUNK // 4
 
 
 class DatasetError(ValueError):
@@ -106,12 +118,88 @@ class Dataset:
         return scene_from_description(ref, self.meta)
 
 
-def _check_meta(meta: dict, root: Path) -> None:
+def _check_meta(meta: object, root: Path) -> None:
+    path = root / META
+    if not isinstance(meta, dict):
+        raise DatasetError(f"{path} must hold a JSON object, got a JSON {type(meta).__name__}")
     if meta.get("format_version") != FORMAT_VERSION:
         raise DatasetError(f"{root}: format_version {meta.get('format_version')!r} is not supported (expected {FORMAT_VERSION})")
     missing = [k for k in ("scene", "image_size", "K", "plane", "reference_pose", "sampler", "seed", "lambda", "n_images", "files", "splits") if k not in meta]
     if missing:
-        raise DatasetError(f"{root}/{META} lacks the keys {missing}")
+        raise DatasetError(f"{path} lacks the keys {missing}")
+    size, n = meta["image_size"], meta["n_images"]
+    if not (isinstance(size, list) and len(size) == 2 and all(_is_int(v) and v >= 1 for v in size)):
+        raise DatasetError(f"{path}: image_size must be [H, W] with integers ≥ 1, got {size!r}")
+    if not (_is_int(n) and n >= 2):
+        raise DatasetError(f"{path}: n_images must be an integer ≥ 2, got {n!r}")
+    lam = meta["lambda"]
+    if isinstance(lam, bool) or not isinstance(lam, (int, float)) or not (np.isfinite(lam) and lam > 0):
+        raise DatasetError(f"{path}: lambda must be a finite number > 0, got {lam!r}")
+    files = meta["files"]
+    if not isinstance(files, dict) or any(k not in files for k in FILES):
+        raise DatasetError(f"{path}: files must map each of {sorted(FILES)} to a file name, got {files!r}")
+    for key in FILES:
+        name = files[key]
+        # A dataset names its own files only: no absolute paths, folders or `..` that would read elsewhere.
+        if not isinstance(name, str) or not name or Path(name).name != name or name in (".", ".."):
+            raise DatasetError(f"{path}: files[{key!r}] must be a plain file name inside the dataset folder, got {name!r}")
+    pairs = meta["splits"].get("pairs") if isinstance(meta["splits"], dict) else None
+    if not isinstance(pairs, dict) or any(not (_is_int(pairs.get(s)) and pairs[s] >= 0) for s in SPLITS):
+        raise DatasetError(f"{path}: splits.pairs must give a pair count ≥ 0 for each of {SPLITS}, got {pairs!r}")
+
+
+def _is_int(v: object) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def verify(ds: "Dataset") -> None:
+    """Checks every array file against the digest ``dataset.json`` records (datasets written before
+    digests were recorded have none to check); a mismatch is a ``DatasetError``."""
+    for key, digest in ds.meta.get("digests", {}).items():
+        name = ds.meta["files"].get(key)
+        if name is None or sha256_file(ds.root / name) != digest:
+            raise DatasetError(f"{ds.root / str(name)} does not match the SHA-256 recorded in {ds.root / META} "
+                               "(damaged or modified); regenerate it with --overwrite")
+
+
+def fingerprint(ds: "Dataset") -> str:
+    """A hex digest that identifies the dataset's content: ``dataset.json`` (parameters and the
+    arrays' digests) and the headers of its arrays, so a dataset regenerated in place differs."""
+    h = hashlib.sha256((ds.root / META).read_bytes())
+    for key in DIGESTED:
+        with open(ds.root / ds.meta["files"][key], "rb") as f:
+            h.update(f.read(128))  # the .npy header: magic, dtype, shape
+    return h.hexdigest()
+
+
+def check_resources(n: int, size: tuple[int, int] | int, out: str | os.PathLike) -> None:
+    """Refuses up front a dataset this machine cannot hold: ``n`` views of ``size`` on the disk of
+    ``out``, and the scene's buffers in available memory."""
+    h, w = (size, size) if isinstance(size, int) else size
+    need_mem = h * w * BYTES_PER_SCENE_PIXEL
+    avail = _available_memory()
+    if avail is not None and need_mem > avail:
+        raise ValueError(f"--size {h}×{w} needs about {need_mem / 2**30:.1f} GiB of memory to render; "
+                         f"{avail / 2**30:.1f} GiB are available")
+    need_disk = int(n) * h * w * 3
+    parent = Path(out).absolute()
+    while not parent.exists():
+        parent = parent.parent
+    free = shutil.disk_usage(parent).free
+    if need_disk > free:
+        raise ValueError(f"--n {n} images of {h}×{w} need {need_disk / 2**30:.1f} GiB on disk; {parent} has "
+                         f"{free / 2**30:.1f} GiB free")
+
+
+def _available_memory() -> int | None:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
 
 
 def load(root: str | os.PathLike) -> Dataset:
@@ -121,8 +209,8 @@ def load(root: str | os.PathLike) -> Dataset:
         raise DatasetError(f"{root} is not a dataset: {META} not found (generate one with `fusionservo generate`)")
     try:
         meta = json.loads((root / META).read_text())
-    except json.JSONDecodeError as e:
-        raise DatasetError(f"{root}/{META} is not valid JSON: {e}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise DatasetError(f"{root / META} is not valid JSON: {e}") from None
     _check_meta(meta, root)
     n, (h, w) = int(meta["n_images"]), meta["image_size"]
     arrays = {}
@@ -130,21 +218,33 @@ def load(root: str | os.PathLike) -> Dataset:
         path = root / meta["files"][key]
         if not path.is_file():
             raise DatasetError(f"{root}: {meta['files'][key]} is missing")
-        try:
-            a = np.load(path, mmap_mode="r")
-        except ValueError as e:
-            raise DatasetError(f"{path} is not a readable .npy file: {e}") from None
+        a = _load_npy(path)
         if a.shape != shape or a.dtype != dtype:
             raise DatasetError(f"{path} must be {np.dtype(dtype).name} of shape {shape}, got {a.dtype.name} of shape {a.shape}")
         arrays[key] = a
+    poses = np.asarray(arrays["poses"])
+    bad = np.flatnonzero(~np.isfinite(poses).all(axis=1))
+    if len(bad):
+        raise DatasetError(f"{root / meta['files']['poses']}: the pose of image {bad[0]} is not finite ({poses[bad[0]].tolist()})")
     for s in SPLITS:
         path = root / meta["files"][f"pairs_{s}"]
         if not path.is_file():
             raise DatasetError(f"{root}: {path.name} is missing")
-        p = np.load(path, mmap_mode="r")
-        if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] != meta["splits"]["pairs"][s]:
+        p = _load_npy(path)
+        if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] != meta["splits"]["pairs"][s] or not np.issubdtype(p.dtype, np.integer):
             raise DatasetError(f"{path} must be int32 of shape ({meta['splits']['pairs'][s]}, 2), got {p.dtype.name} {p.shape}")
-    return Dataset(root, meta, arrays["images"], np.asarray(arrays["poses"]))
+        out_of_range = np.flatnonzero(((p < 0) | (p >= n)).any(axis=1))
+        if len(out_of_range):
+            r = int(out_of_range[0])
+            raise DatasetError(f"{path}: row {r} {np.asarray(p[r]).tolist()} names an image outside 0…{n - 1}")
+    return Dataset(root, meta, arrays["images"], poses)
+
+
+def _load_npy(path: Path) -> np.ndarray:
+    try:
+        return np.load(path, mmap_mode="r")
+    except (ValueError, OSError, EOFError) as e:
+        raise DatasetError(f"{path} is not a readable .npy file ({e}); regenerate the dataset with --overwrite") from None
 
 
 def _parameters(scene: Scene, n: int, seed: int, lam: float, split: str, sampler: PoseSampler) -> dict:
@@ -177,16 +277,23 @@ def generate(
         raise ValueError(f"lambda must be finite and > 0, got {lam}")
     out = Path(out)
     params = _parameters(scene, n, seed, lam, split, sampler)
-    if (out / META).is_file():
-        existing = json.loads((out / META).read_text())
-        same = {k: existing.get(k) for k in params} == json.loads(json.dumps(params))
-        if same and not overwrite:
-            return load(out)
-        if not overwrite:
-            raise ValueError(f"{out} already holds a dataset with other parameters; pass overwrite=True (--overwrite) to replace it")
-    elif out.exists() and any(out.iterdir()) and not overwrite:
-        raise ValueError(f"{out} exists and is not a dataset; choose an empty or new folder, or pass overwrite=True")
+    check_resources(int(n), scene.size, out)
+    with output_lock(out):
+        clear_leftovers(out)
+        if check_replaceable(out, "dataset", overwrite):
+            existing = json.loads((out / META).read_text())
+            same = {k: existing.get(k) for k in params} == json.loads(json.dumps(params))
+            if same and not overwrite:
+                ds = load(out)
+                verify(ds)
+                return ds
+            if not overwrite:
+                raise ValueError(f"{out} already holds a dataset with other parameters; pass overwrite=True (--overwrite) to replace it")
+        return _write(out, scene, int(n), seed, split, sampler, params, progress)
 
+
+def _write(out: Path, scene: Scene, n: int, seed: int, split: str, sampler: PoseSampler, params: dict,
+           progress: bool) -> Dataset:
     # Draw everything before touching the disk: bad sampler bounds fail here, writing nothing.
     poses = sampler.sample(scene.reference_pose, int(n), np.random.default_rng([seed, 0]))
     splits = split_pairs(int(n), split, np.random.default_rng([seed, 1]))
@@ -218,6 +325,7 @@ def generate(
             "splits": {"mode": split, "fractions": [0.70, 0.15, 0.15], "pairs": {s: int(len(splits[s])) for s in SPLITS},
                        "order": "(desired, current)"},
             "label_law": "fusionservo.geometry.label_velocity(current=poses[j], desired=poses[i], lambda)",
+            "digests": {key: sha256_file(tmp / FILES[key]) for key in DIGESTED},
         }
         (tmp / META).write_text(json.dumps(meta, indent=2))
     return load(out)

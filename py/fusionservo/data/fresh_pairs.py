@@ -1,7 +1,7 @@
 """Training pairs rendered on the fly: fresh pose pairs every epoch instead of a fixed image set.
 
-One scene, or several (chunk ``c`` of an epoch shows scene ``c mod S``) for a policy meant to
-servo on photographs it never saw.
+One scene, or several (pair ``k`` shows scene ``k mod S``, so every mini-batch mixes them all)
+for a policy meant to servo on photographs it never saw.
 
 Each pair ``k`` of an epoch has a desired pose ``wTc* = wTc_ref · T(δ*)`` with ``δ*`` from the
 dataset's sampler (seed 000 §3) and a current pose ``wTc = wTc* · T(s·δ)``, where ``δ`` is a
@@ -10,6 +10,8 @@ zero-displacement pair, small scales the fine-pose set of Bateux et al. 2018, sc
 starts the loop meets). The label is the project's label law (CONVENTIONS.md) from current to
 desired, as for stored pairs. Views are rendered by the same Rust renderer as the dataset and the
 loop, ``chunk`` pairs per call; maps are computed with the trained map specs, as at serving time.
+``states`` adds given ``(desired, current)`` world poses to every epoch — the states a policy
+visited in closed loop (DAgger, :mod:`fusionservo.learn.dagger`), labelled by the same law.
 Everything is a function of ``(seed, epoch)``: the same seed gives the same pairs. Read the pairs
 in order (a shuffled sampler would render a chunk per item): their order is random already; the
 next chunk is rendered in a background thread while the current one is used.
@@ -37,7 +39,8 @@ class FreshPairs(TorchDataset):
     """``n`` freshly rendered ``(C×H×W float32 input, (6,) float32 label)`` pairs of one epoch."""
 
     def __init__(self, scene: Scene | Sequence[Scene], sampler: PoseSampler, n: int, seed: int, epoch: int, lam: float,
-                 map_specs: Sequence[Mapping] = (), scales: Sequence[float] = DEFAULT_SCALES, chunk: int = 32):
+                 map_specs: Sequence[Mapping] = (), scales: Sequence[float] = DEFAULT_SCALES, chunk: int = 32,
+                 states: tuple[np.ndarray, np.ndarray] | None = None):
         if n < 1 or chunk < 1:
             raise ValueError(f"n and chunk must be ≥ 1, got n={n}, chunk={chunk}")
         scenes = [scene] if isinstance(scene, Scene) else list(scene)
@@ -51,11 +54,21 @@ class FreshPairs(TorchDataset):
         desired = g.pose_to_matrix(sampler.perturbations(n, rng))
         delta = sampler.perturbations(n, rng) * rng.choice(scales, n)[:, None]
         current = desired @ g.pose_to_matrix(delta)
-        # Chunk c shows scene c mod len(scenes): one scene per render call, all scenes every epoch.
-        self.scene_of = (np.arange(n) // self.chunk) % len(scenes)
+        # Pair k shows scene k mod S: a batch drawn from one scene would give BatchNorm per-scene
+        # statistics in training and only their mixture at evaluation.
+        self.scene_of = np.arange(n) % len(scenes)
         refs = g.pose_to_matrix(np.stack([s.reference_pose for s in scenes]))[self.scene_of]
         self.desired, self.current = refs @ desired, refs @ current
-        self.labels = g.label_velocity(current, desired, lam).astype(np.float32)
+        if states is not None:
+            extra_d, extra_c = (np.asarray(a, float) for a in states)
+            if extra_d.ndim != 3 or extra_d.shape[1:] != (4, 4) or extra_c.shape != extra_d.shape:
+                raise ValueError(f"states must be two (N, 4, 4) arrays of world poses, got {extra_d.shape} and {extra_c.shape}")
+            # The visited states mixed among the fresh pairs, in an order fixed by (seed, epoch).
+            order = np.random.default_rng([seed, epoch, 4]).permutation(n + len(extra_d))
+            self.desired = np.concatenate([self.desired, extra_d])[order]
+            self.current = np.concatenate([self.current, extra_c])[order]
+            self.scene_of = np.arange(len(order)) % len(scenes)
+        self.labels = g.label_velocity(self.current, self.desired, lam).astype(np.float32)
         self.channels = 6 + 2 * sum(int(s["channels"]) for s in self.map_specs)
         self._cached: tuple[int, torch.Tensor] | None = None
         self._next: tuple[int, Future] | None = None
@@ -77,8 +90,13 @@ class FreshPairs(TorchDataset):
 
     def _build(self, c: int) -> torch.Tensor:
         sl = slice(c * self.chunk, min((c + 1) * self.chunk, len(self)))
-        views = self.scenes[c % len(self.scenes)].render(np.vstack([self.desired[sl], self.current[sl]]))
-        m = len(views) // 2
+        m = sl.stop - sl.start
+        views = np.empty((2 * m, *self.scenes[0].size, 3), np.uint8)
+        for s, scene in enumerate(self.scenes):  # one render call per scene of the chunk
+            k = np.flatnonzero(self.scene_of[sl] == s)
+            if len(k):
+                rendered = scene.render(np.vstack([self.desired[sl][k], self.current[sl][k]]))
+                views[k], views[m + k] = rendered[: len(k)], rendered[len(k):]
         maps = self._maps(views)
         x = np.stack([stack_input(views[i], views[m + i], [a[i] for a in maps], [a[m + i] for a in maps])
                       for i in range(m)])

@@ -52,6 +52,8 @@ def load_image(spec: str) -> np.ndarray:
         import cv2
 
         path = Path(spec)
+        if path.is_dir():
+            raise ValueError(f"scene {spec} is a folder; expected an image file (PNG, JPEG, …) or builtin:NAME")
         if not path.is_file():
             raise FileNotFoundError(f"scene image not found: {spec}")
         raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
@@ -89,10 +91,12 @@ def intrinsics(height: int, width: int, fov_deg: float = DEFAULT_FOV_DEG) -> np.
 
 
 def _size(size: int | tuple[int, int]) -> tuple[int, int]:
-    h, w = (size, size) if np.isscalar(size) else tuple(size)
-    if int(h) != h or int(w) != w or h < 8 or w < 8:
-        raise ValueError(f"image size must be integers ≥ 8 (H, W), got {size}")
-    return int(h), int(w)
+    plain = np.asarray(size).tolist()  # numpy scalars become Python numbers, also in the message
+    hw = plain if isinstance(plain, list) else [plain, plain]
+    if len(hw) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and float(v).is_integer()
+                               and v >= 8 for v in hw):
+        raise ValueError(f"image size must be integers ≥ 8 (H, W), got {plain}")
+    return int(hw[0]), int(hw[1])
 
 
 @dataclass(frozen=True)
@@ -136,12 +140,12 @@ class Scene:
             raise ValueError(f"pose must be (x, y, z, φ, θ, ψ), got shape {pose.shape}")
         normal = as_float_array(plane[0], "plane normal")
         if normal.shape != (3,) or np.linalg.norm(normal) < 1e-9:
-            raise ValueError(f"plane normal must be a non-zero 3-vector, got {plane[0]}")
+            raise ValueError(f"plane normal must be a non-zero 3-vector, got {normal.tolist()}")
         normal = normal / np.linalg.norm(normal)
         distance = float(as_float_array(plane[1], "plane distance"))
         km = {**DEFAULT_KMEANS, **(kmeans or {})}
         if int(km["k"]) < 1 or int(km["max_iter"]) < 1:
-            raise ValueError(f"k-means needs k ≥ 1 and max_iter ≥ 1, got {km}")
+            raise ValueError(f"k-means needs k ≥ 1 and max_iter ≥ 1, got k = {km['k']}, max_iter = {km['max_iter']}")
         fill = np.asarray(_core.dominant_color(image, int(km["k"]), int(km["seed"]), int(km["max_iter"])), np.uint8)
         scene = cls(name, image, K, pose, normal, distance, fill, km)
         scene.core_args()  # Rust validates the rest once, e.g. that the reference camera looks at the plane

@@ -18,16 +18,22 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset as TorchDataset
 
+from .._io import positive
 from .dataset import Dataset, load
 from ..maps.stack import stack_input
 from ..maps.store import load_maps
 
 
 class PairDataset(TorchDataset):
-    """The pairs of one split of a dataset, as ``(C×H×W float32 input, (6,) float32 label)``."""
+    """The pairs of one split of a dataset, as ``(C×H×W float32 input, (6,) float32 label)``.
+
+    ``lam`` (default: the dataset's λ) must be finite and > 0, and small enough that the labels fit
+    float32 (the label tensors' type); otherwise ``ValueError``, as the CLI's ``--lambda``.
+    """
 
     def __init__(self, dataset: Dataset | str | os.PathLike, split: str = "train", lam: float | None = None,
                  indices: np.ndarray | None = None, maps: Sequence[str] = ()):
+        lam = None if lam is None else positive(lam, "lam")
         ds = dataset if isinstance(dataset, Dataset) else load(dataset)
         self.root = Path(ds.root)
         self.images_file = self.root / ds.meta["files"]["images"]
@@ -36,7 +42,12 @@ class PairDataset(TorchDataset):
         if indices is not None:
             pairs = pairs[np.asarray(indices)]
         self.pairs = pairs
-        self.labels = ds.labels(pairs, lam).astype(np.float32)
+        labels = ds.labels(pairs, lam)
+        with np.errstate(over="ignore"):
+            self.labels = labels.astype(np.float32)
+        if not np.isfinite(self.labels).all():
+            raise ValueError(f"lam = {ds.lam if lam is None else lam} gives labels up to {np.abs(labels).max():.3g}, beyond float32; "
+                             "expected a smaller gain")
         if isinstance(maps, str):
             raise ValueError(f"maps must be a list of map names (KIND or KIND@VARIANT), got the string {maps!r}")
         self.maps = tuple(maps)

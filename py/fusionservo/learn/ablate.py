@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._folders import check_replaceable, mark, output_lock
 from .._io import SAFE_NAME, read_json, write_json_atomic, write_text_atomic
 from ..geometry import TWIST_CHANNELS
 from ..maps import MapSpec, compute_maps
@@ -101,37 +102,39 @@ def ablate(configs: Sequence[Mapping], seeds: Sequence[int], out: str | os.PathL
             raise ValueError(f"config {cfg['name']!r}: stage1_run '@{ref}' must name an earlier config, one of {names[:i]}")
         if merged.get("data") is None:
             raise ValueError(f"config {cfg['name']!r} has no 'data': set it in the grid's base or pass --data")
-    used = {m for c in configs for m in {**base, **c}.get("maps", [])}
-    for data in dict.fromkeys(str({**base, **c}["data"]) for c in configs):
-        for name, (spec, variant) in specs.items():
-            if name in used:
-                compute_maps(data, spec, progress=progress, variant=variant)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    rows = []
-    for cfg in configs:
-        settings = {k: v for k, v in cfg.items() if k != "name"}
-        per_seed = []
-        ref = _stage1_ref({**base, **settings})
-        for seed in seeds:
-            stage1 = {"stage1_run": out / ref / f"seed{seed}"} if ref is not None else {}
-            run = train({**base, **settings, **stage1, "seed": seed, "out": out / cfg["name"] / f"seed{seed}",
-                         "resume": True, "progress": progress})
-            result = evaluate(run, split, max_pairs, progress=progress)
-            per_seed.append({"seed": seed, "run": str(run), "n_samples": result["n_samples"],
-                             **{k: _metric(result, k) for k in METRICS}})
-        row = {"name": cfg["name"], "settings": settings, "seeds": per_seed}
-        for key in METRICS:
-            a = np.array([s[key] for s in per_seed])
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)  # a channel without values stays NaN → null
-                row[key] = {"mean": np.nanmean(a, axis=0).tolist(),
-                            "std": (np.nanstd(a, axis=0, ddof=1) if len(a) > 1 else np.zeros(6)).tolist()}
-        rows.append(row)
-    table = json_safe({"split": split, "seeds": seeds, "base": base, "channels": list(TWIST_CHANNELS), "rows": rows,
-                       "std": "sample standard deviation over seeds (ddof = 1)"})
-    write_json_atomic(out / "ablation.json", table)
-    write_text_atomic(out / "ablation.md", markdown(table))
+    check_replaceable(out, "ablation", overwrite=False)
+    with output_lock(out):
+        mark(out, "ablation")  # an interrupted ablation is still this command's folder: the rerun resumes it
+        used = {m for c in configs for m in {**base, **c}.get("maps", [])}
+        for data in dict.fromkeys(str({**base, **c}["data"]) for c in configs):
+            for name, (spec, variant) in specs.items():
+                if name in used:
+                    compute_maps(data, spec, progress=progress, variant=variant)
+        rows = []
+        for cfg in configs:
+            settings = {k: v for k, v in cfg.items() if k != "name"}
+            per_seed = []
+            ref = _stage1_ref({**base, **settings})
+            for seed in seeds:
+                stage1 = {"stage1_run": out / ref / f"seed{seed}"} if ref is not None else {}
+                run = train({**base, **settings, **stage1, "seed": seed, "out": out / cfg["name"] / f"seed{seed}",
+                             "resume": True, "progress": progress})
+                result = evaluate(run, split, max_pairs, progress=progress)
+                per_seed.append({"seed": seed, "run": str(run), "n_samples": result["n_samples"],
+                                 **{k: _metric(result, k) for k in METRICS}})
+            row = {"name": cfg["name"], "settings": settings, "seeds": per_seed}
+            for key in METRICS:
+                a = np.array([s[key] for s in per_seed])
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)  # a channel without values stays NaN → null
+                    row[key] = {"mean": np.nanmean(a, axis=0).tolist(),
+                                "std": (np.nanstd(a, axis=0, ddof=1) if len(a) > 1 else np.zeros(6)).tolist()}
+            rows.append(row)
+        table = json_safe({"split": split, "seeds": seeds, "base": base, "channels": list(TWIST_CHANNELS), "rows": rows,
+                           "std": "sample standard deviation over seeds (ddof = 1)"})
+        write_json_atomic(out / "ablation.json", table)
+        write_text_atomic(out / "ablation.md", markdown(table))
     return table
 
 

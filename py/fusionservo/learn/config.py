@@ -22,6 +22,7 @@ DEFAULTS: dict = {
     "maps": [],  # stored map names fused after the images, e.g. ["surf"], ["moments-tahri@960o"]; [] = no fusion
     "use_images": True,  # False: the maps alone (seed 001 Fig. 5, top)
     "stage1_run": None,  # run of a maps-only network whose first layer initializes the map channels (Fig. 5)
+    "init_run": None,  # run whose best network (weights, normalization, label scale) this run fine-tunes (DAgger)
     "arch": "resnet18",
     "pretrained": None,  # local torchvision-format state dict of the RGB network
     "input_size": 227,
@@ -38,6 +39,7 @@ DEFAULTS: dict = {
     "train_source": "dataset",  # dataset: the stored training pairs | fresh: new pose pairs rendered every epoch
     "fresh_scales": None,  # displacement scales (×σ) of fresh pairs; None: data.fresh_pairs.DEFAULT_SCALES
     "fresh_scenes": None,  # photographs (builtin:NAME or files) fresh pairs are rendered from; None: the dataset's
+    "fresh_states": None,  # .npz of (desired, current) world poses added to every epoch's fresh pairs (DAgger states)
     "val_pairs": None,  # None: the whole validation split
     "eval_pairs": None,  # default of evaluate(); None: the whole split
     "lam": None,  # label-law gain; None: the dataset's
@@ -86,7 +88,7 @@ PRESET_NOTES = {
 }
 
 #: Keys read by train() that are not part of a run's identity.
-RUNTIME_KEYS = ("resume", "progress")
+RUNTIME_KEYS = ("resume", "progress", "allow_dataset_change")
 
 
 def resolve_config(config: Mapping) -> dict:
@@ -103,7 +105,7 @@ def resolve_config(config: Mapping) -> dict:
         if not cfg[key]:
             raise ValueError(f"config needs {key!r} (the {'dataset' if key == 'data' else 'run'} folder)")
     # Absolute paths: the run folder can then be evaluated or resumed from any working directory.
-    for key in ("data", "out", "pretrained", "stage1_run"):
+    for key in ("data", "out", "pretrained", "stage1_run", "init_run", "fresh_states"):
         cfg[key] = None if cfg[key] is None else str(Path(cfg[key]).expanduser().resolve())
     if cfg["pretrained"] is not None and not Path(cfg["pretrained"]).is_file():
         raise FileNotFoundError(f"pretrained weights not found: {cfg['pretrained']} (a local torchvision-format "
@@ -133,7 +135,11 @@ def resolve_config(config: Mapping) -> dict:
             raise ValueError(f"{key} must be one of {allowed}, got {cfg[key]!r}")
     if cfg["train_source"] == "fresh" and cfg["train_pairs_per_epoch"] is None:
         raise ValueError("train_source 'fresh' needs train_pairs_per_epoch (pairs rendered per epoch)")
-    for key in ("fresh_scales", "fresh_scenes"):
+    if cfg["fresh_states"] is not None and not Path(cfg["fresh_states"]).is_file():
+        raise FileNotFoundError(f"fresh_states not found: {cfg['fresh_states']} (an .npz with desired and current poses)")
+    if cfg["init_run"] is not None and (cfg["pretrained"] is not None or cfg["stage1_run"] is not None):
+        raise ValueError("init_run initializes the whole network: it excludes pretrained and stage1_run")
+    for key in ("fresh_scales", "fresh_scenes", "fresh_states"):
         if cfg[key] is not None and cfg["train_source"] != "fresh":
             raise ValueError(f"{key} applies to train_source 'fresh' only")
     if cfg["fresh_scenes"] is not None and (isinstance(cfg["fresh_scenes"], str) or not cfg["fresh_scenes"]):

@@ -34,7 +34,7 @@ from ..data.dataset import load as load_dataset
 from .._io import write_json_atomic, write_text_atomic
 from ..geometry import TWIST_CHANNELS
 from .run_folder import RunError, load_run
-from .train import open_pairs
+from .train import check_same_dataset, open_pairs
 
 #: seed 001's gain for its PBVS comparison (§4.3.1).
 PBVS_LAMBDA = 0.72
@@ -187,7 +187,9 @@ def evaluate(run: str | os.PathLike, split: str = "test", max_pairs: int | None 
     meta, model = load_run(run)
     cfg, derived = meta["config"], meta["derived"]
     ds = load_dataset(data or cfg["data"])
-    if list(ds.image_size) != derived["dataset"]["image_size"]:
+    if data is None:
+        check_same_dataset(derived, ds, run, f"pass data={str(ds.root)!r} (--data) to evaluate on it anyway")
+    elif list(ds.image_size) != derived["dataset"]["image_size"]:
         raise RunError(f"dataset {ds.root} has {list(ds.image_size)} images; {run} was trained on "
                        f"{derived['dataset']['image_size']}")
     limit = cfg["eval_pairs"] if max_pairs is None else max_pairs

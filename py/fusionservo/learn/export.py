@@ -25,8 +25,7 @@ import numpy as np
 import torch
 
 from ..data.dataset import load as load_dataset
-from ..models import file_sha256
-from .._io import write_json_atomic
+from .._io import sha256_file, write_json_atomic
 from ..geometry import TWIST_CHANNELS
 from ..policy import SIDECAR_VERSION, sidecar_path
 from .run_folder import load_pt, load_run
@@ -36,6 +35,18 @@ FORMATS = {"onnx": "model.onnx", "torchscript": "model.pt"}
 PARITY_INPUTS = 100
 PARITY_ATOL = 1e-4
 ONNX_OPSET = 17
+
+
+def _check_out(path: str | os.PathLike | None, format: str, folder: Path | None = None) -> Path:
+    """``path`` (``None``: the format's file in ``folder``) if ``format`` is known and the name ends
+    in its extension, by which loaders open it."""
+    if format not in FORMATS:
+        raise ValueError(f"format must be one of {tuple(FORMATS)}, got {format!r}")
+    path, suffix = Path(path) if path is not None else folder / FORMATS[format], Path(FORMATS[format]).suffix
+    if path.suffix != suffix:
+        raise ValueError(f"output file {path} must end in {suffix} for the {format} format (policies are loaded by "
+                         f"their extension), got {path.suffix or 'no extension'}")
+    return path
 
 
 def _parity_inputs(meta: dict, n: int) -> torch.Tensor:
@@ -79,9 +90,7 @@ def export_module(model: torch.nn.Module, inputs: torch.Tensor, path: str | os.P
     the whole batch ``inputs`` and moved into place only if max |Δ| < :data:`PARITY_ATOL`;
     otherwise ``RuntimeError`` and nothing is written. Returns the parity record.
     """
-    if format not in FORMATS:
-        raise ValueError(f"format must be one of {tuple(FORMATS)}, got {format!r}")
-    path = Path(path)
+    path = _check_out(path, format)
     path.parent.mkdir(parents=True, exist_ok=True)
     model = model.cpu().eval()
     with torch.no_grad():
@@ -94,6 +103,8 @@ def export_module(model: torch.nn.Module, inputs: torch.Tensor, path: str | os.P
             raise RuntimeError(f"{format} export differs from torch by max |Δ| = {delta.max():.3g} on "
                                f"{len(inputs)} inputs (limit {PARITY_ATOL}); nothing written")
         os.replace(tmp, path)
+    except OSError as e:  # it names the hidden temporary file, not the user's
+        raise OSError(f"cannot write {path}: {e.strerror or e}") from None
     finally:
         tmp.unlink(missing_ok=True)
     scale = np.ones(6) if label_std is None else np.asarray(label_std)
@@ -105,18 +116,16 @@ def export_module(model: torch.nn.Module, inputs: torch.Tensor, path: str | os.P
 
 def export(run: str | os.PathLike, format: str = "onnx", out: str | os.PathLike | None = None) -> Path:
     """Exports the best model of ``run`` as ``format`` (``"onnx"`` or ``"torchscript"``); returns the file."""
-    if format not in FORMATS:
-        raise ValueError(f"format must be one of {tuple(FORMATS)}, got {format!r}")
     run = Path(run)
+    path = _check_out(out, format, run / "export")
     meta, model = load_run(run)
-    path = Path(out) if out is not None else run / "export" / FORMATS[format]
     x = _parity_inputs(meta, PARITY_INPUTS)
     parity = export_module(model, x, path, format, meta["derived"]["label_standardization"]["std"])
     cfg, derived = meta["config"], meta["derived"]
     best = load_pt(run / "best.pt", "model")
     sidecar = {
         "format_version": SIDECAR_VERSION, "kind": "fusionservo-policy", "format": format, "file": path.name,
-        "sha256": file_sha256(path), "arch": cfg["arch"], "in_channels": derived["in_channels"],
+        "sha256": sha256_file(path), "arch": cfg["arch"], "in_channels": derived["in_channels"],
         "input_size": cfg["input_size"], "image_size": derived["dataset"]["image_size"],
         "use_images": cfg["use_images"], "maps": cfg["maps"], "map_specs": derived["map_specs"],
         "channel_order": derived["channel_order"],

@@ -71,11 +71,13 @@ from torch.utils.data import DataLoader, DistributedSampler, Subset
 from torch.utils.data import Dataset as TorchDataset
 
 from .. import __version__
-from .._io import write_json_atomic
+from .._folders import check_out_path, output_lock
+from .._io import sha256_file, write_json_atomic
+from ..data.dataset import fingerprint
 from ..data.dataset import load as load_dataset
 from ..data.torch_data import PairDataset
 from ..maps.stack import IMAGE_CHANNELS, channel_order
-from ..models import FusionNet, file_sha256, transfer_map_filters
+from ..models import FusionNet, transfer_map_filters
 from .config import DEFAULTS, FORMAT_VERSION, PRESET_NOTES, PRESETS, resolve_config
 from .run_folder import RunError, load_pt, load_run, model_from_derived, read_run, save_atomic, write_metrics
 
@@ -127,7 +129,20 @@ def _map_specs(ds, kinds: Sequence[str]) -> list[dict]:
 def _dataset_record(ds) -> dict:
     return {"root": str(Path(ds.root).resolve()), "n_images": ds.n_images, "image_size": list(ds.image_size),
             "seed": ds.meta["seed"], "lambda": ds.lam, "split_mode": ds.meta["splits"]["mode"],
-            "pairs": ds.meta["splits"]["pairs"]}
+            "pairs": ds.meta["splits"]["pairs"], "fingerprint": fingerprint(ds)}
+
+
+def check_same_dataset(derived: Mapping, ds, run: Path, override: str | None) -> None:
+    """Refuses a dataset other than the one ``run`` was started on: its size, then (runs that
+    recorded one) its :func:`~fusionservo.data.dataset.fingerprint` unless ``override`` is ``None``
+    (the user insisted); ``override`` says how to insist."""
+    rec = derived["dataset"]
+    if rec["image_size"] != list(ds.image_size) or rec["n_images"] != ds.n_images:
+        raise RunError(f"dataset {ds.root} ({ds.n_images} images of {list(ds.image_size)}) is not the one "
+                       f"{run} was started on ({rec['n_images']} of {rec['image_size']})")
+    if override is not None and rec.get("fingerprint") not in (None, fingerprint(ds)):
+        raise RunError(f"dataset {ds.root} has changed since {run} was started on it (regenerated or modified: "
+                       f"its fingerprint differs); {override}")
 
 
 def _input_statistics(data: TorchDataset, n: int, mode: str) -> tuple[list[float], list[float]]:
@@ -236,9 +251,11 @@ def _derive(cfg: dict, ds) -> dict:
     in_channels = (IMAGE_CHANNELS if cfg["use_images"] else 0) + 2 * map_channels
     init: dict = {"mode": "pretrained" if cfg["pretrained"] else "scratch"}
     if cfg["pretrained"]:
-        init.update(path=cfg["pretrained"], sha256=file_sha256(cfg["pretrained"]))
+        init.update(path=cfg["pretrained"], sha256=sha256_file(cfg["pretrained"]))
     if cfg["stage1_run"]:
         init["map_channels_from"] = cfg["stage1_run"]
+    if cfg["init_run"]:
+        init.update(mode="fine-tune", run=cfg["init_run"])
     return {"in_channels": in_channels, "rgb_images": 2 if cfg["use_images"] else 0, "map_specs": specs,
             "channel_order": channel_order(specs, cfg["use_images"]), "init": init, "dataset": _dataset_record(ds)}
 
@@ -251,6 +268,16 @@ def _transfer_stage1(model: FusionNet, cfg: Mapping) -> None:
         raise RunError(f"stage1_run {cfg['stage1_run']} was trained on maps {meta['config']['maps']} with "
                        f"{meta['config']['arch']}; this run uses maps {cfg['maps']} with {cfg['arch']}")
     transfer_map_filters(stage1.backbone, model.backbone, IMAGE_CHANNELS)
+
+
+def _init_model(cfg: Mapping, derived: Mapping) -> FusionNet:
+    meta, init = load_run(cfg["init_run"])
+    theirs = {"arch": meta["config"]["arch"], "input_size": meta["config"]["input_size"],
+              "in_channels": meta["derived"]["in_channels"], "maps": meta["config"]["maps"]}
+    ours = {"arch": cfg["arch"], "input_size": cfg["input_size"], "in_channels": derived["in_channels"], "maps": cfg["maps"]}
+    if theirs != ours:
+        raise RunError(f"init_run {cfg['init_run']} has {theirs}; this run needs {ours} to fine-tune it")
+    return init
 
 
 def _decay_groups(model: nn.Module, weight_decay: float) -> list[dict]:
@@ -299,10 +326,13 @@ def train(config: Mapping) -> Path:
         dist.init_process_group("nccl" if torch.cuda.is_available() and cfg["device"] != "cpu" else "gloo")
         own_group = True
     try:
-        state = _check_out(run, resume)
-        if world > 1:
-            dist.barrier()  # every process has looked at the folder before rank 0 writes to it
-        return _setup_and_train(cfg, run, state, resume, progress, rank, world, local_rank)
+        # One writer per run folder (rank 0 of one job); the kernel drops the lock if the job dies.
+        with output_lock(run) if rank == 0 else contextlib.nullcontext():
+            state = _check_out(run, resume)
+            if world > 1:
+                dist.barrier()  # every process has looked at the folder before rank 0 writes to it
+            return _setup_and_train(cfg, run, state, resume, progress, rank, world, local_rank,
+                                    bool(config.get("allow_dataset_change", False)))
     finally:
         if own_group:
             dist.destroy_process_group()
@@ -311,8 +341,12 @@ def train(config: Mapping) -> Path:
 def _check_out(run: Path, resume: bool) -> dict | None:
     """The checkpoint to resume from (or ``None``), after checking that ``run`` may be written."""
     ckpt_path = run / "checkpoint.pt"
-    if run.exists() and not run.is_dir():
-        raise RunError(f"--out {run} exists and is not a folder")
+    try:
+        check_out_path(run)
+    except ValueError as e:
+        raise RunError(str(e)) from None
+    for stale in run.glob(".*.tmp") if run.is_dir() else ():
+        stale.unlink(missing_ok=True)  # a checkpoint or JSON write cut short by a killed run
     has_run = (run / "config.json").exists() or ckpt_path.exists()
     if has_run and not resume:
         raise RunError(f"{run} already holds a training run; pass resume=True (--resume) to continue it, or choose another --out")
@@ -322,7 +356,7 @@ def _check_out(run: Path, resume: bool) -> dict | None:
 
 
 def _setup_and_train(cfg: dict, run: Path, state: dict | None, resume: bool, progress: bool, rank: int, world: int,
-                     local_rank: int) -> Path:
+                     local_rank: int, allow_dataset_change: bool) -> Path:
     use_cuda = torch.cuda.is_available() and cfg["device"] != "cpu"
     if cfg["device"] == "cuda" and not torch.cuda.is_available():
         raise RunError("device 'cuda' asked but no CUDA device is available")
@@ -335,13 +369,14 @@ def _setup_and_train(cfg: dict, run: Path, state: dict | None, resume: bool, pro
     if use_cuda:
         torch.backends.cudnn.benchmark = not deterministic
     try:
-        return _train(cfg, run, state, resume, progress, rank, world, device, use_cuda, deterministic)
+        return _train(cfg, run, state, resume, progress, rank, world, device, use_cuda, deterministic,
+                      allow_dataset_change)
     finally:
         torch.use_deterministic_algorithms(previous_det)
 
 
 def _train(cfg: dict, run: Path, state: dict | None, resume: bool, progress: bool, rank: int, world: int,
-           device: torch.device, use_cuda: bool, deterministic: bool) -> Path:
+           device: torch.device, use_cuda: bool, deterministic: bool, allow_dataset_change: bool) -> Path:
     from tqdm import tqdm
 
     ds = load_dataset(cfg["data"])
@@ -353,9 +388,8 @@ def _train(cfg: dict, run: Path, state: dict | None, resume: bool, progress: boo
             raise RunError(f"{run} was trained on {state['world_size']} processes; resume it on the same number (got {world})")
     else:
         derived = _derive(cfg, ds)
-    if derived["dataset"]["image_size"] != list(ds.image_size) or derived["dataset"]["n_images"] != ds.n_images:
-        raise RunError(f"dataset {cfg['data']} ({ds.n_images} images of {list(ds.image_size)}) is not the one "
-                       f"{run} was started on ({derived['dataset']['n_images']} of {derived['dataset']['image_size']})")
+    check_same_dataset(derived, ds, run, None if allow_dataset_change else
+                       "pass allow_dataset_change=True (--allow-dataset-change) to resume on it anyway")
 
     train_data = open_pairs(cfg, "train", dataset=ds)
     if train_data.channels != derived["in_channels"]:
@@ -380,9 +414,15 @@ def _train(cfg: dict, run: Path, state: dict | None, resume: bool, progress: boo
     if state is None:
         if cfg["stage1_run"]:
             _transfer_stage1(model, cfg)
-        in_mean, in_std = _input_statistics(train_data, cfg["norm_pairs"], cfg["input_norm"])
-        lab_mean, lab_std = _label_statistics(train_data.labels, cfg["standardize_labels"])
-        model.set_statistics(in_mean, in_std, lab_mean, lab_std)
+        if cfg["init_run"]:
+            # Weights and buffers (input normalization, label scale) of the run fine-tuned: its outputs keep their units.
+            model.load_state_dict(_init_model(cfg, derived).state_dict())
+            in_mean, in_std = model.input_mean.flatten().tolist(), model.input_std.flatten().tolist()
+            lab_mean, lab_std = model.label_mean.tolist(), model.label_std.tolist()
+        else:
+            in_mean, in_std = _input_statistics(train_data, cfg["norm_pairs"], cfg["input_norm"])
+            lab_mean, lab_std = _label_statistics(train_data.labels, cfg["standardize_labels"])
+            model.set_statistics(in_mean, in_std, lab_mean, lab_std)
         derived["input_normalization"] = {"mode": cfg["input_norm"], "mean": in_mean, "std": in_std,
                                           "n_pairs": min(cfg["norm_pairs"], len(train_data))}
         derived["label_standardization"] = {
@@ -458,8 +498,14 @@ def _train(cfg: dict, run: Path, state: dict | None, resume: bool, progress: boo
         lam = ds.lam if cfg["lam"] is None else cfg["lam"]
         scales = DEFAULT_SCALES if cfg["fresh_scales"] is None else cfg["fresh_scales"]
 
+        states = None
+        if cfg["fresh_states"] is not None:
+            with np.load(cfg["fresh_states"]) as f:
+                states = (f["desired"], f["current"])
+
         def fresh(epoch: int) -> FreshPairs:
-            return FreshPairs(scenes, base, per_epoch, cfg["seed"], epoch, lam, derived["map_specs"], scales)
+            return FreshPairs(scenes, base, per_epoch, cfg["seed"], epoch, lam, derived["map_specs"], scales,
+                              states=states)
 
     t_train, n_seen = 0.0, 0
     for epoch in range(start, cfg["epochs"]):
@@ -495,6 +541,9 @@ def _train(cfg: dict, run: Path, state: dict | None, resume: bool, progress: boo
             scaler.step(optimizer)
             scaler.update()
             losses.append(float(value))
+            if not math.isfinite(losses[-1]):
+                raise RunError(f"training diverged at epoch {epoch + 1}, batch {len(losses)}: the loss is {losses[-1]} "
+                               f"at learning rate {lr:.3g}; lower it (--lr) — the last finished epoch's checkpoint is kept")
             bar.set_postfix(rmse=f"{losses[-1]:.4f}")
         t_epoch_train = time.perf_counter() - t0
         t_train += t_epoch_train

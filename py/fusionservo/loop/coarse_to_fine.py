@@ -77,6 +77,13 @@ class CoarseToFine:
         self.stages: list[str] = []
         self.costs: list[float] = []
 
+    def check_scene(self, scene) -> None:
+        """Refuses a scene that either stage cannot take."""
+        from .servo import check_fits
+
+        for stage in (self.coarse, self.fine):
+            check_fits(stage, scene)
+
     def update(self, c: float) -> str:
         """Applies the switch rule to the cost ``c`` and returns the stage in charge."""
         if self.stage == "coarse" and c < self.tau_in:

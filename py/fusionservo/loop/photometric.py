@@ -49,11 +49,11 @@ def plane_depth(K: np.ndarray, shape: tuple[int, int], normal: np.ndarray, dista
     h, w = (int(s) for s in shape)
     n = as_float_array(normal, "plane normal")
     if n.shape != (3,) or np.linalg.norm(n) < 1e-12:
-        raise ValueError(f"plane normal must be a non-zero 3-vector, got {normal}")
+        raise ValueError(f"plane normal must be a non-zero 3-vector, got {n.tolist()}")
     x, y = _normalized_grid(K, h, w)
     z = float(distance) / (n[0] * x + n[1] * y + n[2])
     if not (np.isfinite(z).all() and (z > 0).all()):
-        raise ValueError(f"the plane n·X = {distance} with n = {tuple(n)} is not in front of the camera at every pixel")
+        raise ValueError(f"the plane n·X = {float(distance)} with n = {n.tolist()} is not in front of the camera at every pixel")
     return z
 
 

@@ -16,7 +16,10 @@ import hashlib
 import json
 import math
 import os
-from collections.abc import Callable, Sequence
+import signal
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -24,6 +27,7 @@ import numpy as np
 
 from .. import _core
 from .. import geometry as g
+from .._folders import check_replaceable, mark, output_lock
 from .._io import write_json_atomic
 from ..data.sampler import PoseSampler
 from ..data.scene import Scene
@@ -140,6 +144,14 @@ class PolicyController:
         """Forgets the map average (start of an episode)."""
         self._average = None
 
+    def check_scene(self, scene: Scene) -> None:
+        """Refuses, before any episode runs, a scene whose views the policy cannot take (else every
+        step would raise and every episode stop as ``invalid_command``)."""
+        size = tuple(getattr(self.policy, "image_size", scene.size))
+        if size != scene.size:
+            raise ValueError(f"policy {self.name} takes {size[0]}×{size[1]} images (its training dataset's), "
+                             f"the scene is {scene.size[0]}×{scene.size[1]}; load the scene at the policy's size (servo --size)")
+
     def __call__(self, current: np.ndarray, desired: np.ndarray) -> np.ndarray:
         extra = {"antisymmetric": True} if self.antisymmetric else {}  # plain policy callables need not know it
         if not self.policy.maps:
@@ -210,7 +222,55 @@ def _as_matrices(poses: np.ndarray) -> np.ndarray:
     raise ValueError(f"start poses must be (N, 6) or (N, 4, 4), got shape {p.shape}")
 
 
-def run_episodes(
+class _KeepsInterrupts:
+    """A Python controller as the Rust loop calls it. The loop stops an episode as
+    ``invalid_command`` on anything the callable raises; a ``KeyboardInterrupt`` or ``SystemExit``
+    must stop the job instead, so it is kept in ``caught`` for the caller to re-raise."""
+
+    def __init__(self, controller: Callable):
+        self.controller, self.caught = controller, None
+
+    def _keep(self, e: BaseException) -> None:
+        if not isinstance(e, Exception):
+            self.caught = e
+
+    def __call__(self, current: np.ndarray, desired: np.ndarray):
+        try:
+            return self.controller(current, desired)
+        except BaseException as e:
+            self._keep(e)
+            raise
+
+    @contextmanager
+    def watching_sigint(self) -> Iterator[None]:
+        """Also keeps what the SIGINT handler raises: a Ctrl-C that arrives while Rust renders is
+        raised at the first bytecode of :meth:`__call__`, before its ``try``."""
+        previous = signal.getsignal(signal.SIGINT)
+        if not callable(previous) or threading.current_thread() is not threading.main_thread():
+            yield
+            return
+
+        def handler(signum, frame):
+            try:
+                previous(signum, frame)
+            except BaseException as e:
+                self._keep(e)
+                raise
+
+        signal.signal(signal.SIGINT, handler)
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGINT, previous)
+
+
+def check_fits(controller, scene: Scene) -> None:
+    """Raises ``ValueError`` if ``controller`` cannot run on ``scene`` (its ``check_scene``, where it has one)."""
+    if callable(getattr(controller, "check_scene", None)):  # policies and coarse-to-fine; oracles fit every scene
+        controller.check_scene(scene)
+
+
+def iter_episodes(
     scene: Scene,
     controller: str | Callable | PolicyController,
     starts: np.ndarray,
@@ -223,16 +283,22 @@ def run_episodes(
     ibvs_side: float = 0.2,
     image_every: int = 1,
     name: str | None = None,
-) -> list[EpisodeResult]:
-    """Servos from each start pose to ``desired`` (default: the scene's reference pose).
+) -> Iterator[EpisodeResult]:
+    """Servos from each start pose to ``desired`` (default: the scene's reference pose), yielding each
+    episode as it finishes (what a caller has received survives an interruption).
 
     ``controller`` is an oracle name or a callable ``(current_rgb, desired_rgb) → 6 floats``;
-    ``mcap_dir`` gets one MCAP log per episode (``<controller>_<index>.mcap``).
+    ``mcap_dir`` gets one MCAP log per episode (``<controller>_<index>.mcap``). A policy that does
+    not fit the scene (:meth:`PolicyController.check_scene`) is refused before the first episode.
+    An ``Exception`` the callable raises stops its episode as ``invalid_command``; a
+    ``KeyboardInterrupt`` or ``SystemExit`` stops the job at once and is re-raised (the cut
+    episode's log is removed).
     """
     starts_m = np.ascontiguousarray(_as_matrices(starts))
     desired_m = np.ascontiguousarray(_as_matrices(scene.reference_pose if desired is None else desired)[0])
     if not (math.isfinite(lam) and lam > 0):
         raise ValueError(f"lam must be finite and > 0, got {lam}")
+    check_fits(controller, scene)
     label = controller if isinstance(controller, str) else (name or getattr(controller, "name", "policy"))
     paths = None
     if mcap_dir is not None:
@@ -245,20 +311,30 @@ def run_episodes(
             raise ValueError(f"controller must be one of {ORACLES} or a callable, got {controller!r}")
         out = _core.run_oracle_episodes(args, core_settings, controller, float(lam), starts_m, desired_m,
                                         float(ibvs_side), interaction, paths, scenario, int(image_every))
-        return [EpisodeResult.from_core(d) for d in out]
+        yield from (EpisodeResult.from_core(d) for d in out)
+        return
     if not callable(controller):
         raise ValueError(f"controller must be an oracle name or a callable, got {type(controller).__name__}")
-    results = []
+    guarded = _KeepsInterrupts(controller)
     for i, start in enumerate(starts_m):
         if hasattr(controller, "reset"):  # stateful controllers (coarse-to-fine) start each episode afresh
             controller.reset()
-        d = _core.run_policy_episode(args, core_settings, controller, label, np.ascontiguousarray(start), desired_m,
-                                     None if paths is None else paths[i], scenario, int(image_every))
+        with guarded.watching_sigint():
+            d = _core.run_policy_episode(args, core_settings, guarded, label, np.ascontiguousarray(start), desired_m,
+                                         None if paths is None else paths[i], scenario, int(image_every))
+        if guarded.caught is not None:
+            if paths is not None:  # the log of a cut episode would claim an invalid command
+                Path(paths[i]).unlink(missing_ok=True)
+            raise guarded.caught
         result = EpisodeResult.from_core(d)
         if hasattr(controller, "report"):
             result.extra.update(controller.report())
-        results.append(result)
-    return results
+        yield result
+
+
+def run_episodes(*args, **kwargs) -> list[EpisodeResult]:
+    """The episodes of :func:`iter_episodes` (same arguments) as a list."""
+    return list(iter_episodes(*args, **kwargs))
 
 
 #: σ multipliers of the start-pose spreads.
@@ -291,6 +367,12 @@ def aggregate(results: Sequence[EpisodeResult]) -> dict:
 STARTS = {"sampled": "dataset", "wide": "wide", "large": "large"}
 
 
+#: The folder kind of a report (:mod:`fusionservo._folders`) and what ``run_servo`` writes beside ``mcap/``.
+REPORT_KIND = "servo report"
+FIGURES = ("twists.png", "pixel_mse.png", "errors.png", "montage.png")
+REPORT_FILES = ("summary.json", *FIGURES)
+
+
 def run_servo(
     scene: Scene,
     controllers: Sequence[str | PolicyController],
@@ -313,6 +395,11 @@ def run_servo(
     their own poses, gain and timing, the scene's plane as ViSP's object plane). Writes
     ``summary.json`` (``episodes`` rows and per-controller ``aggregate``), ``twists.png``,
     ``pixel_mse.png``, ``errors.png``, ``montage.png`` and ``mcap/*.mcap``.
+
+    ``out`` must be new, empty or a servo report (refused otherwise, and while another process
+    writes it); what an earlier run wrote there is removed first, so the folder holds exactly what
+    its summary lists. Interrupted (Ctrl-C, or any error), the summary of the episodes finished so
+    far is written with ``"interrupted"`` saying why, and the exception is re-raised.
     """
     from tqdm import tqdm
 
@@ -320,9 +407,12 @@ def run_servo(
     from .scenarios import SCENARIOS, VispScenario, relative_start
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if not controllers:
+        raise ValueError("controllers must name at least one controller")
     desired = None
     if scenario in STARTS:
+        if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
+            raise ValueError(f"episodes must be an integer ≥ 1 (start poses of the {scenario} scenario), got {episodes}")
         starts = g.pose_to_matrix(start_poses(scene, episodes, seed, STARTS[scenario]))
     elif isinstance(SCENARIOS.get(scenario), VispScenario):
         visp = SCENARIOS[scenario]
@@ -339,23 +429,61 @@ def run_servo(
     labels = [c if isinstance(c, str) else getattr(c, "name", "policy") for c in controllers]
     if len(set(labels)) != len(labels):
         raise ValueError(f"controllers need distinct names to be told apart in the summary, got {labels}")
-    results: list[EpisodeResult] = []
-    for c in tqdm(controllers, desc="controllers", disable=not progress):
-        results += run_episodes(scene, c, starts, desired, lam, settings, out / "mcap" if mcap else None, scenario,
-                                interaction=getattr(SCENARIOS.get(scenario), "interaction", "current"), image_every=image_every)
-    names = list(dict.fromkeys(r.controller for r in results))
-    shown = [r for n in names for r in [r for r in results if r.controller == n][:plot_episodes]]
-    first = [next(r for r in results if r.controller == n) for n in names]
-    figures = [report.plot_twists(first, out / "twists.png", f"{scenario}: first episode of each controller").name,
-               report.plot_pixel_mse(shown, out / "pixel_mse.png", f"{scenario}: pixel MSE (seed 000 eq. 7)").name,
-               report.plot_errors(shown, out / "errors.png").name,
-               report.montage(first, out / "montage.png").name]
-    summary = {
-        "scenario": scenario, "scene": scene.name, "seed": seed, "lambda": lam, "settings": asdict(settings),
-        "success": "final translation error < 1 cm and rotation error < 1°; strict: < 1 mm and < 0.1°",
-        "episodes": [r.row() for r in results],
-        "aggregate": aggregate(results),
-        "figures": figures,
-    }
+    for c in controllers:
+        check_fits(c, scene)
+    check_replaceable(out, REPORT_KIND, overwrite=False)
+    with output_lock(out):
+        mark(out, REPORT_KIND)
+        _clear_report(out)
+        results: list[EpisodeResult] = []
+        figures: list[str] = []
+        summary = {"scenario": scenario, "scene": scene.name, "seed": seed, "lambda": lam, "settings": asdict(settings),
+                   "success": "final translation error < 1 cm and rotation error < 1°; strict: < 1 mm and < 0.1°"}
+        try:
+            for c in tqdm(controllers, desc="controllers", disable=not progress):
+                for r in iter_episodes(scene, c, starts, desired, lam, settings, out / "mcap" if mcap else None, scenario,
+                                       interaction=getattr(SCENARIOS.get(scenario), "interaction", "current"),
+                                       image_every=image_every):
+                    results.append(r)
+            names = list(dict.fromkeys(r.controller for r in results))
+            shown = [r for n in names for r in [r for r in results if r.controller == n][:plot_episodes]]
+            first = [next(r for r in results if r.controller == n) for n in names]
+            figures.append(report.plot_twists(first, out / "twists.png", f"{scenario}: first episode of each controller").name)
+            figures.append(report.plot_pixel_mse(shown, out / "pixel_mse.png", f"{scenario}: pixel MSE (seed 000 eq. 7)").name)
+            figures.append(report.plot_errors(shown, out / "errors.png").name)
+            figures.append(report.montage(first, out / "montage.png").name)
+        except BaseException as e:
+            # What is complete is written, marked, and nothing it does not list stays beside it.
+            summary["interrupted"] = type(e).__name__ + (f": {e}" if isinstance(e, Exception) else "")
+            _write_summary(out, summary, results, figures)
+            raise
+        return _write_summary(out, summary, results, figures)
+
+
+def _clear_report(out: Path) -> None:
+    """Removes what an earlier or killed ``run_servo`` wrote into ``out``, and nothing else: its
+    files, their hidden temporaries, and its MCAP logs (finished or ``.partial``)."""
+    for name in REPORT_FILES:
+        for p in (out / name, *out.glob(f".{name}.*.tmp")):
+            p.unlink(missing_ok=True)
+    _prune_logs(out / "mcap", set())
+
+
+def _prune_logs(folder: Path, keep: set[str]) -> None:
+    """Removes the MCAP logs in ``folder`` not named in ``keep`` (and the folder, if that empties it)."""
+    if not folder.is_dir():
+        return
+    for p in folder.iterdir():
+        if p.is_file() and p.name.endswith((".mcap", ".mcap.partial")) and p.name not in keep:
+            p.unlink()
+    if not any(folder.iterdir()):
+        folder.rmdir()
+
+
+def _write_summary(out: Path, summary: dict, results: list[EpisodeResult], figures: list[str]) -> dict:
+    summary = {**summary, "episodes": [r.row() for r in results], "aggregate": aggregate(results), "figures": figures}
+    _prune_logs(out / "mcap", {Path(r.mcap).name for r in results if r.mcap})
+    for name in set(FIGURES) - set(figures):  # a figure cut while it was drawn
+        (out / name).unlink(missing_ok=True)
     write_json_atomic(out / "summary.json", summary, default=float)
     return summary

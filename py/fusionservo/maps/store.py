@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._folders import check_replaceable, clear_leftovers, output_lock
 from .._io import SAFE_NAME, staged_folder
 from ..data.dataset import Dataset, DatasetError, load
 from .kinds import MapSpec
@@ -90,18 +91,33 @@ def load_maps(dataset: Dataset | str | os.PathLike, name: str) -> StoredMaps:
     if not (f / "maps.json").is_file():
         how = f"--kind {kind}" + (f" --variant {name.partition('@')[2]} (with that variant's parameters)" if "@" in name else "")
         raise DatasetError(f"maps {name!r} are not computed for {ds.root}: run `fusionservo maps --data {ds.root} {how}`")
-    meta = json.loads((f / "maps.json").read_text())
+    meta = _read_meta(f)
     meta["name"] = name  # the folder asked for, even if it was copied or renamed
     if meta.get("kind") != kind:
         raise DatasetError(f"{f}/maps.json holds {meta.get('kind')!r} maps; the name {name!r} needs {kind!r} maps")
     if meta.get("format_version") != FORMAT_VERSION:
         raise DatasetError(f"{f}/maps.json: format_version {meta.get('format_version')!r} is not supported (expected {FORMAT_VERSION})")
-    maps = np.load(f / "maps.npy", mmap_mode="r")
+    try:
+        maps = np.load(f / "maps.npy", mmap_mode="r")
+    except (ValueError, OSError, EOFError) as e:
+        raise DatasetError(f"{f / 'maps.npy'} is not a readable .npy file ({e}); recompute it with "
+                           f"`fusionservo maps --data {ds.root} --kind {kind} --overwrite`") from None
     h, w = ds.image_size
-    expected = (ds.n_images, meta["channels"], h, w)
+    expected = (ds.n_images, meta.get("channels"), h, w)
     if maps.shape != expected or maps.dtype != np.uint8 or meta.get("n_images") != ds.n_images:
         raise DatasetError(f"{f}/maps.npy must be uint8 of shape {expected} to match the dataset, got {maps.dtype} {maps.shape}")
     return StoredMaps(f, meta, maps)
+
+
+def _read_meta(f: Path) -> dict:
+    try:
+        meta = json.loads((f / "maps.json").read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise DatasetError(f"{f / 'maps.json'} is not valid JSON ({e}); recompute the maps with --overwrite") from None
+    if not isinstance(meta, dict):
+        raise DatasetError(f"{f / 'maps.json'} must hold a JSON object, got a JSON {type(meta).__name__}; "
+                           "recompute the maps with --overwrite")
+    return meta
 
 
 def _chunks(n: int) -> list[slice]:
@@ -118,24 +134,32 @@ def compute_maps(
 ) -> StoredMaps:
     """Computes and stores the maps of every image of ``dataset`` (both cores, progress bar),
     under the name ``spec.kind``, or ``spec.kind@variant`` when ``variant`` is given."""
-    from tqdm import tqdm
-
     ds = dataset if isinstance(dataset, Dataset) else load(dataset)
     name = map_name(spec.kind, variant)
     out = folder(ds.root, name)
     spec = spec.canonical()
     record = {"format_version": FORMAT_VERSION, "name": name, **spec.to_dict(), "channels": spec.channels,
               "n_images": ds.n_images, "image_size": list(ds.image_size)}
-    if (out / "maps.json").is_file():
-        existing = json.loads((out / "maps.json").read_text())
-        existing["name"] = name
-        if existing.get("kind") == spec.kind:
-            existing["params"] = MapSpec(spec.kind, existing.get("params") or {}).canonical().params
-        if {k: existing.get(k) for k in record} == record and not overwrite:
-            return load_maps(ds, name)
-        if not overwrite:
+    with output_lock(out, "maps folder"):
+        clear_leftovers(out)
+        if (out / "maps.json").is_file() and not overwrite:
+            existing = _read_meta(out)
+            existing["name"] = name
+            if existing.get("kind") == spec.kind:
+                existing["params"] = MapSpec(spec.kind, existing.get("params") or {}).canonical().params
+            if {k: existing.get(k) for k in record} == record:
+                return load_maps(ds, name)
             raise ValueError(f"{out} holds {name!r} maps with other parameters ({existing.get('params')}); "
                              "pass overwrite=True (`fusionservo maps --overwrite`), or keep both under another variant name")
+        if not (out / "maps.json").is_file():
+            check_replaceable(out, "maps", overwrite, "maps folder")
+        return _write(ds, spec, name, out, record, progress, workers)
+
+
+def _write(ds: Dataset, spec: MapSpec, name: str, out: Path, record: dict, progress: bool,
+           workers: int | None) -> StoredMaps:
+    from tqdm import tqdm
+
     n, (h, w) = ds.n_images, ds.image_size
     with staged_folder(out) as tmp:
         dtype = np.float32 if spec.is_real_valued else np.uint8

@@ -36,7 +36,7 @@ MIN_INPUT_SIZE = {"resnet18": 32, "resnet18-half": 32, "alexnet": 63, "ribeiro":
 _LAZY = {
     "build": "factory", "FusionNet": "fusion", "GREY_WEIGHTS": "inflation", "first_conv": "inflation",
     "inflate_rgb_filters": "inflation", "transfer_map_filters": "inflation", "StaticAdaptiveAvgPool2d": "pooling",
-    "freeze_adaptive_pools": "pooling", "file_sha256": "pretrained", "load_state_dict": "pretrained",
+    "freeze_adaptive_pools": "pooling", "load_state_dict": "pretrained",
     "RibeiroNet": "ribeiro", "SPECS": "torchvision_nets", "torchvision_backbone": "torchvision_nets",
 }
 
@@ -48,5 +48,5 @@ def __getattr__(name: str) -> Any:
 
 
 __all__ = ["ARCHS", "GREY_WEIGHTS", "MIN_INPUT_SIZE", "SPECS", "FusionNet", "RibeiroNet", "StaticAdaptiveAvgPool2d",
-           "build", "file_sha256", "first_conv", "freeze_adaptive_pools", "inflate_rgb_filters", "load_state_dict",
+           "build", "first_conv", "freeze_adaptive_pools", "inflate_rgb_filters", "load_state_dict",
            "transfer_map_filters"]

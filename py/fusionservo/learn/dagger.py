@@ -1,0 +1,87 @@
+"""DAgger for a servoing policy (Ross, Gordon & Bagnell 2011; issue 11's lever against the states
+a policy meets only in closed loop): roll the policy out from held-in start poses, keep the
+camera poses it visits, label each with the project's label law towards the goal (the expert
+that the policy imitates), and fine-tune the policy on those states mixed with fresh pairs.
+
+The states go to ``RUN/dagger/states_*.npz`` (``desired``, ``current``: ``(N, 4, 4)`` world
+poses, written atomically); the fine-tuned network is a new run folder whose ``config.json``
+records ``init_run`` and ``fresh_states``, so it resumes, evaluates and exports like any run.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .._io import write_bytes_atomic
+from ..data.dataset import load as load_dataset
+from .run_folder import RunError, read_run
+
+#: Start poses of the rollouts: a seed the closed-loop evaluation (seed 1000) never draws.
+ROLLOUT_SEED = 2000
+
+
+def collect_states(policy, scene, starts: int = 60, steps: int = 500, seed: int = ROLLOUT_SEED, every: int = 10,
+                   spread: str = "dataset", lam: float = 0.25, antisymmetric: bool = True,
+                   progress: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """``(desired, current)`` ``(N, 4, 4)`` world poses: every ``every``-th camera pose of the policy's
+    closed-loop episodes from ``starts`` start poses (``spread`` as ``fusionservo servo``'s scenarios),
+    the goal (the scene's reference pose) as desired."""
+    from tqdm import tqdm
+
+    from .. import geometry as g
+    from ..loop.servo import LoopSettings, PolicyController, iter_episodes, start_poses
+    from ..policy import load_policy
+
+    for name, v, low in (("starts", starts, 1), ("steps", steps, 1), ("every", every, 1)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+            raise ValueError(f"{name} must be an integer ≥ {low}, got {v!r}")
+    controller = PolicyController(load_policy(policy), "policy", antisymmetric=antisymmetric)
+    poses = g.pose_to_matrix(start_poses(scene, starts, seed, spread))
+    visited = []
+    episodes = iter_episodes(scene, controller, poses, None, lam, LoopSettings(max_steps=steps), None, "dagger")
+    for r in tqdm(episodes, total=starts, desc="rollouts", unit="episode", disable=not progress):
+        visited.append(r.poses[1::every])  # step 0 is the start, drawn from the sampler already
+    current = np.concatenate(visited)
+    desired = np.broadcast_to(g.pose_to_matrix(scene.reference_pose), current.shape).copy()
+    return desired, current
+
+
+def dagger(run: str | os.PathLike, out: str | os.PathLike, starts: int = 60, steps: int = 500, every: int = 10,
+           epochs: int = 3, lr: float = 1e-4, seed: int = 1, scenario: str = "sampled", progress: bool = True) -> Path:
+    """One DAgger round on the servo policy of ``run``: rollouts of its exported ONNX policy
+    (exported first if needed) from ``scenario``'s start poses (``sampled``, ``wide``, ``large``), then a fine-tuning run in ``out`` (``epochs`` at constant ``lr``,
+    fresh pairs drawn with ``seed``). Returns the new run folder."""
+    from ..loop.servo import STARTS
+    from .export import export
+    from .train import train
+
+    if scenario not in STARTS:
+        raise ValueError(f"scenario must be one of {tuple(STARTS)}, got {scenario!r}")
+    run = Path(run)
+    meta = read_run(run)
+    cfg = meta["config"]
+    if cfg["train_source"] != "fresh":
+        raise RunError(f"{run} was trained on stored pairs; DAgger adds its states to fresh pairs (the servo preset)")
+    policy = run / "export" / "model.onnx"
+    if not policy.is_file():
+        policy = export(run, "onnx")
+    scene = load_dataset(cfg["data"]).scene()
+    states = run / "dagger" / f"states_seed{ROLLOUT_SEED}_n{starts}_t{steps}_every{every}_{scenario}.npz"
+    if not states.is_file():
+        desired, current = collect_states(policy, scene, starts, steps, ROLLOUT_SEED, every, STARTS[scenario],
+                                          progress=progress)
+        states.parent.mkdir(exist_ok=True)
+        buf = io.BytesIO()
+        np.savez(buf, desired=desired, current=current)
+        write_bytes_atomic(states, buf.getvalue())
+    # The source run's settings (a run from before a key existed has its default).
+    keep = ("data", "preset", "maps", "use_images", "arch", "input_size", "dropout", "batch_size", "weight_decay",
+            "train_pairs_per_epoch", "train_source", "fresh_scales", "fresh_scenes", "val_pairs", "eval_pairs", "lam",
+            "input_norm", "standardize_labels", "workers", "device", "amp", "channels_last", "deterministic")
+    return train({**{k: cfg[k] for k in keep if k in cfg}, "out": str(out), "init_run": str(run), "fresh_states": str(states),
+                  "epochs": epochs, "lr": lr, "lr_drop_factor": None, "lr_drop_period": None, "patience": None,
+                  "seed": seed, "progress": progress, "resume": (Path(out) / "config.json").exists()})
