@@ -35,28 +35,50 @@ def cli(args: list[str], **kw) -> subprocess.Popen:
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, **kw)
 
 
-def finish(args: list[str]) -> float:
-    """Runs a command to the end; its wall time."""
+def lock_file(out: Path) -> Path:
+    """The lock a command holds while it writes ``out`` (``fusionservo._folders.lock_path``)."""
+    return out.parent / f".{out.name}.lock"
+
+
+def _wait_for(p: subprocess.Popen, lock: Path, timeout: float = 600) -> float:
+    """Seconds until ``lock`` appears (the command has started writing), or the process ends."""
     t0 = time.perf_counter()
-    p = cli(args)
-    _, err = p.communicate(timeout=600)
-    assert p.returncode == 0, err
+    while not lock.exists() and p.poll() is None and time.perf_counter() - t0 < timeout:
+        time.sleep(0.02)
     return time.perf_counter() - t0
 
 
-def killed(args: list[str], after: float, sig: int) -> None:
+def finish(args: list[str], lock: Path | None = None) -> tuple[float, float]:
+    """Runs a command to the end: (seconds until it took ``lock``, seconds in all)."""
+    t0 = time.perf_counter()
     p = cli(args)
+    t_lock = _wait_for(p, lock) if lock is not None else 0.0
+    _, err = p.communicate(timeout=600)
+    assert p.returncode == 0, err
+    return t_lock, time.perf_counter() - t0
+
+
+def killed(args: list[str], lock: Path, after: float, sig: int) -> None:
+    """Starts the command, waits until it writes (holds ``lock``), then ``after`` seconds, and sends
+    ``sig``; the command must have been killed by it (SIGTERM: our clean exit 143)."""
+    p = cli(args)
+    _wait_for(p, lock)
     try:
         p.wait(timeout=after)
     except subprocess.TimeoutExpired:
         p.send_signal(sig)
-        p.wait(timeout=120)
+        _, err = p.communicate(timeout=120)
+        # SIGTERM: 143 is our clean stop; -15 means it landed after main() had returned and put the
+        # default handler back (the work was done), which the rerun check covers as well.
+        assert p.returncode in ((-signal.SIGKILL,) if sig == signal.SIGKILL else (143, -signal.SIGTERM)), err
+        return
+    pytest.fail(f"{args[0]} finished {after:.2f} s after taking its lock, before the kill")
 
 
-def kill_points(t_ref: float, seed: int) -> list[float]:
-    """One kill point per signal, uniform over the command's run (its start-up included)."""
-    rng = np.random.default_rng(seed)
-    return list(rng.uniform(0.3, 0.95 * t_ref, len(SIGNALS)))
+def kill_points(timing: tuple[float, float], seed: int) -> list[float]:
+    """One kill point per signal, uniform over the part of the uninterrupted run that writes."""
+    t_lock, t_ref = timing
+    return list(np.random.default_rng(seed).uniform(0.0, 0.6 * (t_ref - t_lock), len(SIGNALS)))
 
 
 @pytest.fixture(scope="module")
@@ -69,57 +91,65 @@ def same_dataset(a: Path, b: Path) -> None:
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
 
 
-def kill_and_rerun(args: list, tmp_path: Path, t_ref: float, seed: int, summary: str, result) -> None:
-    """Kills ``args + [OUT]`` once per signal, checks that a ``summary`` left behind is whole JSON,
-    reruns it and compares ``result(OUT)`` with the uninterrupted run's in ``tmp_path/ref``."""
-    for k, (after, sig) in enumerate(zip(kill_points(t_ref, seed), SIGNALS)):
+def kill_and_rerun(args: list, tmp_path: Path, seed: int, summary: str, result, signals=SIGNALS) -> None:
+    """Runs ``args + [tmp_path/ref]``, then kills ``args + [OUT]`` once per signal, checks that a
+    ``summary`` left behind is whole JSON, reruns it and compares ``result(OUT)`` with the reference's."""
+    timing = finish([*args, tmp_path / "ref"], lock_file(tmp_path / "ref"))
+    for k, (after, sig) in enumerate(zip(kill_points(timing, seed), signals)):
         out = tmp_path / f"run{k}"
-        killed([*args, out], after, sig)
+        killed([*args, out], lock_file(out), after, sig)
         if (out / summary).exists():
             json.loads((out / summary).read_text())
         finish([*args, out])
         assert result(out) == result(tmp_path / "ref")
 
 
-def loads_whole_or_not_at_all(loader, *args) -> None:
+def loads(loader, *args) -> bool:
+    """Whether a killed command's output loads (then it must be whole: the caller compares it)."""
     try:
         loader(*args)
     except (DatasetError, RunError, FileNotFoundError):
-        pass
+        return False
+    return True
 
 
 def test_generate(tmp_path):
-    args = ["generate", "--n", "40", "--size", "64", "--quiet", "--out"]
-    t_ref = finish([*args, tmp_path / "ref"])
-    for k, (after, sig) in enumerate(zip(kill_points(t_ref, 1), SIGNALS)):
+    args = ["generate", "--n", "60", "--size", "96", "--quiet", "--out"]
+    ref = tmp_path / "ref"
+    timing = finish([*args, ref], lock_file(ref))
+    for k, (after, sig) in enumerate(zip(kill_points(timing, 1), SIGNALS)):
         out = tmp_path / f"run{k}"
-        killed([*args, out], after, sig)
-        loads_whole_or_not_at_all(load, out)
+        killed([*args, out], lock_file(out), after, sig)
+        if sig == signal.SIGTERM:  # a clean stop removes its partial folder itself
+            assert not list(tmp_path.glob(f".run{k}.partial-*"))
+        if loads(load, out):
+            same_dataset(out, ref)
         finish([*args, out])
-        same_dataset(out, tmp_path / "ref")
+        same_dataset(out, ref)
         assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(f".run{k}")) == []
 
 
 def test_maps(data, tmp_path):
     ref = tmp_path / "ref"
     shutil.copytree(data.root, ref)
-    t_ref = finish(["maps", "--data", ref, "--kind", "seg", "--quiet"])
-    for k, (after, sig) in enumerate(zip(kill_points(t_ref, 2), SIGNALS)):
+    timing = finish(["maps", "--data", ref, "--kind", "surf", "--quiet"], lock_file(ref / "maps" / "surf"))
+    for k, (after, sig) in enumerate(zip(kill_points(timing, 2), SIGNALS)):
         root = tmp_path / f"ds{k}"
         shutil.copytree(data.root, root)
-        killed(["maps", "--data", root, "--kind", "seg", "--quiet"], after, sig)
-        loads_whole_or_not_at_all(load_maps, root, "seg")
-        finish(["maps", "--data", root, "--kind", "seg", "--quiet"])
-        assert np.array_equal(load_maps(root, "seg").maps, load_maps(ref, "seg").maps)
-        assert [p.name for p in (root / "maps").iterdir()] == ["seg"]
+        killed(["maps", "--data", root, "--kind", "surf", "--quiet"], lock_file(root / "maps" / "surf"), after, sig)
+        if loads(load_maps, root, "surf"):
+            assert np.array_equal(load_maps(root, "surf").maps, load_maps(ref, "surf").maps)
+        finish(["maps", "--data", root, "--kind", "surf", "--quiet"])
+        assert np.array_equal(load_maps(root, "surf").maps, load_maps(ref, "surf").maps)
+        assert [p.name for p in (root / "maps").iterdir()] == ["surf"]
 
 
 def test_train(data, tmp_path):
-    t_ref = finish(["train", "--data", data.root, *TRAIN, "--out", tmp_path / "ref"])
+    timing = finish(["train", "--data", data.root, *TRAIN, "--out", tmp_path / "ref"], lock_file(tmp_path / "ref"))
     want = torch.load(tmp_path / "ref" / "checkpoint.pt", weights_only=True)["model"]
-    for k, (after, sig) in enumerate(zip(kill_points(t_ref, 3), SIGNALS)):
+    for k, (after, sig) in enumerate(zip(kill_points(timing, 3), SIGNALS)):
         out = tmp_path / f"run{k}"
-        killed(["train", "--data", data.root, *TRAIN, "--out", out], after, sig)
+        killed(["train", "--data", data.root, *TRAIN, "--out", out], lock_file(out), after, sig)
         if (out / "checkpoint.pt").exists():
             load_pt(out / "checkpoint.pt", "checkpoint")  # whole, or not there
         resume = ["--resume"] if (out / "config.json").exists() else []
@@ -135,12 +165,11 @@ def test_ablate(data, tmp_path):
                                          "batch_size": 8, "train_pairs_per_epoch": 16, "val_pairs": 8, "epochs": 1},
                                 "configs": [{"name": "a"}, {"name": "b", "lr": 3e-4}]}))
     args = ["ablate", "--grid", grid, "--seeds", "0", "--max-pairs", "16", "--quiet", "--out"]
-    t_ref = finish([*args, tmp_path / "ref"])
 
     def rows(out: Path) -> list:
         return [[s["rel_rmse"] for s in r["seeds"]] for r in json.loads((out / "ablation.json").read_text())["rows"]]
 
-    kill_and_rerun(args, tmp_path, t_ref, 4, "ablation.json", rows)
+    kill_and_rerun(args, tmp_path, 4, "ablation.json", rows)
 
 
 def servo_files(out: Path) -> set[str]:
@@ -150,24 +179,15 @@ def servo_files(out: Path) -> set[str]:
 def test_servo(tmp_path):
     args = ["servo", "--controller", "pbvs", "--controller", "ibvs", "--episodes", "4", "--max-steps", "80",
             "--size", "64", "--quiet", "--out"]
-    t_ref = finish([*args, tmp_path / "ref"])
 
     def episodes(out: Path) -> list:
         return [(e["controller"], e["final_translation_error_m"], e["final_rotation_error_rad"]) for e in
                 json.loads((out / "summary.json").read_text())["episodes"]]
 
-    kill_and_rerun(args, tmp_path, t_ref, 5, "summary.json", lambda out: (episodes(out), servo_files(out)))
+    kill_and_rerun(args, tmp_path, 5, "summary.json", lambda out: (episodes(out), servo_files(out)))
 
 
 def test_demo(tmp_path):
-    args = ["demo", "--quick", "--quiet", "--out"]
-    t_ref = finish([*args, tmp_path / "ref"])
-
-    def servo(out: Path) -> dict:
-        return json.loads((out / "summary.json").read_text())["servo"]
-
-    after = kill_points(t_ref, 6)[0]
-    out = tmp_path / "run"
-    killed([*args, out], after, signal.SIGKILL)
-    finish([*args, out])
-    assert servo(out) == servo(tmp_path / "ref")
+    # One kill (SIGTERM, the cleaner path's harder case: it must write what it has and exit 143).
+    kill_and_rerun(["demo", "--quick", "--quiet", "--out"], tmp_path, 6, "summary.json",
+                   lambda out: json.loads((out / "summary.json").read_text())["servo"], signals=(signal.SIGTERM,))

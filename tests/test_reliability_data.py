@@ -5,11 +5,9 @@ refused, damaged files named with the fix."""
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -51,6 +49,13 @@ class TestOverwriteOnlyItsOwnKind:
         assert (out / "precious.txt").read_text() == "x"
         err = capsys.readouterr().err
         assert "precious.txt" in err and "not a fusionservo dataset" in err and err.count("\n") == 1
+
+    def test_a_folder_of_hidden_files_is_not_empty(self, tmp_path, capsys):
+        out = tmp_path / "proj"
+        (out / ".git").mkdir(parents=True)
+        (out / ".env").write_text("s")
+        assert main([*GEN, "--out", str(out)]) == 2
+        assert (out / ".env").read_text() == "s" and ".git" in capsys.readouterr().err
 
     def test_generate_overwrite_keeps_a_training_run(self, data, tmp_path, capsys):
         run = train(tiny(str(data.root), tmp_path / "run", epochs=1))
@@ -232,12 +237,20 @@ class TestDamagedDatasetMessages:
         assert load_maps(ds, "seg").maps.shape[0] == ds.n_images
 
     def test_sizes_beyond_the_machine_are_refused_up_front(self, tmp_path, capsys):
-        t0 = time.perf_counter()
         assert main(["generate", "--size", "100000", "--n", "4", "--quiet", "--out", str(tmp_path / "a")]) == 2
         assert "memory" in capsys.readouterr().err
-        assert main(["generate", "--size", "227", "--n", "100000000", "--quiet", "--out", str(tmp_path / "b")]) == 2
-        assert "on disk" in capsys.readouterr().err
-        assert time.perf_counter() - t0 < 30 and not os.path.exists(tmp_path / "a")
+        assert main(["generate", "--size", "32", "--n", "100000", "--quiet", "--out", str(tmp_path / "b")]) == 2
+        assert "pairs, about" in capsys.readouterr().err
+
+    def test_a_dataset_beyond_the_free_disk_is_refused(self, tmp_path, monkeypatch):
+        import shutil
+
+        from fusionservo.data import dataset
+
+        monkeypatch.setattr(dataset.shutil, "disk_usage", lambda p: shutil._ntuple_diskusage(10**9, 10**9 - 10**6, 10**6))
+        with pytest.raises(ValueError, match=r"--n 40 images of 227×227 need 0.0 GiB on disk; .* has 0.0 GiB free"):
+            generate(tmp_path / "c", Scene.load("builtin:coffee", 227), n=40, progress=False)
+        assert not (tmp_path / "c").exists()
 
 
 class TestDivergingTraining:
@@ -249,6 +262,5 @@ class TestDivergingTraining:
     def test_summaries_are_strict_json(self, tmp_path):
         from fusionservo._io import write_json_atomic
 
-        with pytest.raises(ValueError):
-            write_json_atomic(tmp_path / "s.json", {"x": float("nan")})
-        assert not (tmp_path / "s.json").exists()
+        write_json_atomic(tmp_path / "s.json", {"x": float("nan"), "y": [np.float32("inf"), 1.5]})
+        assert json.loads((tmp_path / "s.json").read_text(), parse_constant=pytest.fail) == {"x": None, "y": [None, 1.5]}

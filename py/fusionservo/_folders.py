@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import glob
 import json
 import os
 import shutil
@@ -73,7 +74,7 @@ def check_replaceable(out: str | os.PathLike, kind: str, overwrite: bool, what: 
     found = folder_kind(out)
     if found == kind:
         return True
-    entries = sorted(p.name for p in out.iterdir() if not p.name.startswith("."))
+    entries = sorted(p.name for p in out.iterdir() if p.name != MARKER)  # hidden files are the user's too
     if not entries and found is None:
         return False
     shown = ", ".join(entries[:3]) + (", …" if len(entries) > 3 else "")
@@ -101,7 +102,7 @@ def output_lock(out: str | os.PathLike, what: str = "--out") -> Iterator[None]:
     """Holds an exclusive lock on writing ``out`` for the block; a second writer gets a clear
     ``ValueError``. The kernel drops the lock when the holder dies, so a killed run never blocks
     the next one."""
-    out = check_out_path(out, what).absolute()
+    out = check_out_path(out, what).resolve()  # one lock per folder, whatever path names it
     out.parent.mkdir(parents=True, exist_ok=True)
     path = lock_path(out)
     while True:
@@ -147,6 +148,6 @@ def _read_pid(fd: int) -> int | None:
 def clear_leftovers(out: Path) -> None:
     """Removes what a killed writer of ``out`` left beside it: staged (``.NAME.partial-*``) and
     replaced (``.NAME.old-*``) folders. Call it while holding :func:`output_lock`."""
-    for pattern in (f".{out.name}.partial-*", f".{out.name}.old-*"):
+    for pattern in (f".{glob.escape(out.name)}.partial-*", f".{glob.escape(out.name)}.old-*"):
         for stale in out.parent.glob(pattern):
             shutil.rmtree(stale, ignore_errors=True)

@@ -123,14 +123,13 @@ def read_json(path, missing: str, invalid: type[Exception] = ValueError):
 @contextmanager
 def staged_folder(out: Path) -> Iterator[Path]:
     """Yields an empty hidden folder beside ``out``; on success it replaces ``out``, on any error
-    (or interruption) it is removed. Leftovers of killed runs (``.NAME.partial-*``) are cleared
-    first, so a half-written folder never carries the final name."""
+    (or interruption) it is removed, so a half-written folder never carries the final name.
+    Leftovers of killed runs are the caller's to clear (``_folders.clear_leftovers``, under the
+    folder's lock)."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    for stale in out.parent.glob(f".{out.name}.partial-*"):
-        shutil.rmtree(stale, ignore_errors=True)
     tmp = out.parent / f".{out.name}.partial-{uuid.uuid4().hex[:8]}"
-    tmp.mkdir()
     try:
+        tmp.mkdir()
         yield tmp
         if out.exists():
             trash = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
@@ -139,6 +138,9 @@ def staged_folder(out: Path) -> Iterator[Path]:
             shutil.rmtree(trash)
         else:
             tmp.rename(out)
+    except OSError as e:  # it names the hidden folder; the user knows the one they asked for
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise OSError(e.errno, f"cannot write {out}: {e.strerror or e}") from None
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -153,19 +155,31 @@ def sha256_file(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
-def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
-    """Writes ``data`` to ``path`` through a hidden temporary file, fsync and ``os.replace``."""
+@contextmanager
+def atomic_file(path: str | os.PathLike) -> Iterator:
+    """Yields a binary file to write; on success it is fsynced and replaces ``path`` (a reader
+    never sees half a file), on any error it is removed and an ``OSError`` names ``path``, not
+    the hidden temporary file."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
     try:
         with open(tmp, "wb") as f:
-            f.write(data)
+            yield f
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise OSError(e.errno, f"cannot write {path}: {e.strerror or e}") from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
+    """Writes ``data`` to ``path`` atomically (:func:`atomic_file`)."""
+    with atomic_file(path) as f:
+        f.write(data)
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:
@@ -173,7 +187,19 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
     write_bytes_atomic(path, text.encode())
 
 
+def json_safe(obj):
+    """``obj`` with every NaN or infinite float replaced by ``None`` (JSON has no NaN; a channel with
+    constant targets has no R², an episode that never reached 1 cm has no time to it)."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, (float, np.floating)) and not np.isfinite(obj):
+        return None
+    return obj
+
+
 def write_json_atomic(path: str | os.PathLike, obj: object, default=None) -> None:
     """JSON version of :func:`write_bytes_atomic`, indented, with a final newline; strict JSON
-    (a NaN or infinity is a ``ValueError``, not a file other readers reject)."""
-    write_text_atomic(path, json.dumps(obj, indent=2, default=default, allow_nan=False) + "\n")
+    (NaN and infinities are written as ``null``, which every reader accepts)."""
+    write_text_atomic(path, json.dumps(json_safe(obj), indent=2, default=default, allow_nan=False) + "\n")

@@ -141,8 +141,8 @@ def run_demo(out: str | os.PathLike = "runs/demo", quick: bool = False, progress
     budget = QUICK if quick else DemoBudget()
     out = Path(out)
     the_scene = Scene.load(scene, budget.size)
-    check_replaceable(out, "demo report", overwrite=False)
     with output_lock(out):
+        check_replaceable(out, "demo report", overwrite=False)
         mark(out, "demo report")
         log: list[dict] = []
         law = _stage("label-law check (free camera)", log, label_law_check, out, duration=2.0 if quick else 30.0,
@@ -152,7 +152,7 @@ def run_demo(out: str | os.PathLike = "runs/demo", quick: bool = False, progress
         models, offline = {}, {}
         for name, maps in (("no-fusion", []), ("surf", ["surf"])):
             cfg = {"data": str(ds.root), "out": str(out / "runs" / name), "preset": "servo", "maps": maps, "seed": 0,
-                   "progress": progress, "resume": (out / "runs" / name / "checkpoint.pt").exists(), **dict(budget.train)}
+                   "progress": progress, "resume": True, **dict(budget.train)}  # a rerun continues a killed training
             run = _stage(f"train {name}", log, train, cfg)
             offline[name] = _stage(f"evaluate {name}", log, evaluate, run, "test", progress=progress)
             models[name] = _stage(f"export {name}", log, export, run, "onnx")

@@ -34,7 +34,7 @@ def _generate(args: argparse.Namespace) -> int:
     from ..data.scene import Scene
 
     deg = math.pi / 180
-    check_resources(args.n, args.size, args.out)  # before the photograph is resized to --size
+    check_resources(args.n, args.size)  # memory, before the photograph is resized to --size
     scene = Scene.load(args.scene, args.size, args.pose, args.fov,
                        kmeans={"k": args.kmeans_k, "seed": args.kmeans_seed, "max_iter": 50})
     sampler = PoseSampler(
@@ -209,8 +209,8 @@ def main(argv: list[str] | None = None) -> int:
     import signal
     import threading
 
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _on_sigterm)
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if main_thread else None
     try:
         try:
             args = build_parser().parse_args(argv)
@@ -225,6 +225,9 @@ def main(argv: list[str] | None = None) -> int:
         terminated = isinstance(e, Terminated)
         print(f"fusionservo: {'terminated' if terminated else 'interrupted'}", file=sys.stderr)
         return 143 if terminated else 130
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)  # in-process callers (tests, notebooks) get theirs back
 
 
 if __name__ == "__main__":

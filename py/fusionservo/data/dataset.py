@@ -51,7 +51,9 @@ RENDER_CHUNK = 64
 DIGESTED = ("images", "poses", *(f"pairs_{s}" for s in SPLITS))
 #: Bytes the renderer holds per pixel of a scene beside the photograph (RGB, float k-means
 #: features, a rendered chunk): the up-front memory check of :func:`check_resources`.
-BYTES_PER_SCENE_PIXEL = 3 + 12 + 3 * RENDER_CHUNK // 4
+BYTES_PER_SCENE_PIXEL = 3 + 12 + 3 * RENDER_CHUNK
+#: Bytes per ordered pair while the splits are drawn: two int32 indices, an int64 permutation, copies.
+BYTES_PER_PAIR = 24
 
 
 class DatasetError(ValueError):
@@ -172,15 +174,18 @@ def fingerprint(ds: "Dataset") -> str:
     return h.hexdigest()
 
 
-def check_resources(n: int, size: tuple[int, int] | int, out: str | os.PathLike) -> None:
-    """Refuses up front a dataset this machine cannot hold: ``n`` views of ``size`` on the disk of
-    ``out``, and the scene's buffers in available memory."""
+def check_resources(n: int, size: tuple[int, int] | int, out: str | os.PathLike | None = None) -> None:
+    """Refuses up front a dataset this machine cannot make: the scene's buffers and the n(n−1)
+    pairs in available memory, and (``out`` given) ``n`` views of ``size`` on the disk of ``out``."""
     h, w = (size, size) if isinstance(size, int) else size
-    need_mem = h * w * BYTES_PER_SCENE_PIXEL
     avail = _available_memory()
-    if avail is not None and need_mem > avail:
-        raise ValueError(f"--size {h}×{w} needs about {need_mem / 2**30:.1f} GiB of memory to render; "
-                         f"{avail / 2**30:.1f} GiB are available")
+    for need, what in ((h * w * BYTES_PER_SCENE_PIXEL, f"--size {h}×{w} needs about {{:.1f}} GiB of memory to render"),
+                       (int(n) * (int(n) - 1) * BYTES_PER_PAIR, f"--n {n} images make {int(n) * (int(n) - 1):,} pairs, "
+                                                                 "about {:.1f} GiB of memory")):
+        if avail is not None and need > avail:
+            raise ValueError(what.format(need / 2**30) + f"; {avail / 2**30:.1f} GiB are available")
+    if out is None:
+        return
     need_disk = int(n) * h * w * 3
     parent = Path(out).absolute()
     while not parent.exists():
@@ -277,7 +282,7 @@ def generate(
         raise ValueError(f"lambda must be finite and > 0, got {lam}")
     out = Path(out)
     params = _parameters(scene, n, seed, lam, split, sampler)
-    check_resources(int(n), scene.size, out)
+    check_resources(int(n), scene.size)
     with output_lock(out):
         clear_leftovers(out)
         if check_replaceable(out, "dataset", overwrite):
@@ -289,6 +294,7 @@ def generate(
                 return ds
             if not overwrite:
                 raise ValueError(f"{out} already holds a dataset with other parameters; pass overwrite=True (--overwrite) to replace it")
+        check_resources(int(n), scene.size, out)  # here: a verified rerun writes nothing
         return _write(out, scene, int(n), seed, split, sampler, params, progress)
 
 

@@ -67,7 +67,8 @@ class FreshPairs(TorchDataset):
             order = np.random.default_rng([seed, epoch, 4]).permutation(n + len(extra_d))
             self.desired = np.concatenate([self.desired, extra_d])[order]
             self.current = np.concatenate([self.current, extra_c])[order]
-            self.scene_of = np.arange(len(order)) % len(scenes)
+            # A state is a world pose on the shared reference frame: it renders on every scene in turn.
+            self.scene_of = np.concatenate([self.scene_of, np.arange(len(extra_d)) % len(scenes)])[order]
         self.labels = g.label_velocity(self.current, self.desired, lam).astype(np.float32)
         self.channels = 6 + 2 * sum(int(s["channels"]) for s in self.map_specs)
         self._cached: tuple[int, torch.Tensor] | None = None

@@ -26,12 +26,12 @@ from pathlib import Path
 import numpy as np
 
 from .._folders import check_replaceable, mark, output_lock
-from .._io import SAFE_NAME, read_json, write_json_atomic, write_text_atomic
+from .._io import SAFE_NAME, json_safe, read_json, write_json_atomic, write_text_atomic
 from ..geometry import TWIST_CHANNELS
 from ..maps import MapSpec, compute_maps
 from ..maps.store import kind_of
 from .config import DEFAULTS
-from .evaluate import evaluate, json_safe
+from .evaluate import evaluate
 from .train import train
 
 #: metrics.json entries aggregated over seeds, with how the table prints them.
@@ -103,8 +103,8 @@ def ablate(configs: Sequence[Mapping], seeds: Sequence[int], out: str | os.PathL
         if merged.get("data") is None:
             raise ValueError(f"config {cfg['name']!r} has no 'data': set it in the grid's base or pass --data")
     out = Path(out)
-    check_replaceable(out, "ablation", overwrite=False)
     with output_lock(out):
+        check_replaceable(out, "ablation", overwrite=False)
         mark(out, "ablation")  # an interrupted ablation is still this command's folder: the rerun resumes it
         used = {m for c in configs for m in {**base, **c}.get("maps", [])}
         for data in dict.fromkeys(str({**base, **c}["data"]) for c in configs):

@@ -3,7 +3,7 @@ a policy meets only in closed loop): roll the policy out from held-in start pose
 camera poses it visits, label each with the project's label law towards the goal (the expert
 that the policy imitates), and fine-tune the policy on those states mixed with fresh pairs.
 
-The states go to ``RUN/dagger/states_*.npz`` (``desired``, ``current``: ``(N, 4, 4)`` world
+The states go to ``RUN/dagger/states_<model digest>_*.npz`` (``desired``, ``current``: ``(N, 4, 4)`` world
 poses, written atomically); the fine-tuned network is a new run folder whose ``config.json``
 records ``init_run`` and ``fresh_states``, so it resumes, evaluates and exports like any run.
 """
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._io import write_bytes_atomic
+from .._io import sha256_file, write_bytes_atomic
 from ..data.dataset import load as load_dataset
 from .run_folder import RunError, read_run
 
@@ -66,11 +66,11 @@ def dagger(run: str | os.PathLike, out: str | os.PathLike, starts: int = 60, ste
     cfg = meta["config"]
     if cfg["train_source"] != "fresh":
         raise RunError(f"{run} was trained on stored pairs; DAgger adds its states to fresh pairs (the servo preset)")
-    policy = run / "export" / "model.onnx"
-    if not policy.is_file():
-        policy = export(run, "onnx")
+    policy = export(run, "onnx")  # the run's best network now, not an export older than a resumed training
     scene = load_dataset(cfg["data"]).scene()
-    states = run / "dagger" / f"states_seed{ROLLOUT_SEED}_n{starts}_t{steps}_every{every}_{scenario}.npz"
+    # Keyed by the policy's digest: states rolled out by another network are never reused.
+    model = sha256_file(policy)[:12]
+    states = run / "dagger" / f"states_{model}_seed{ROLLOUT_SEED}_n{starts}_t{steps}_every{every}_{scenario}.npz"
     if not states.is_file():
         desired, current = collect_states(policy, scene, starts, steps, ROLLOUT_SEED, every, STARTS[scenario],
                                           progress=progress)
@@ -84,4 +84,4 @@ def dagger(run: str | os.PathLike, out: str | os.PathLike, starts: int = 60, ste
             "input_norm", "standardize_labels", "workers", "device", "amp", "channels_last", "deterministic")
     return train({**{k: cfg[k] for k in keep if k in cfg}, "out": str(out), "init_run": str(run), "fresh_states": str(states),
                   "epochs": epochs, "lr": lr, "lr_drop_factor": None, "lr_drop_period": None, "patience": None,
-                  "seed": seed, "progress": progress, "resume": (Path(out) / "config.json").exists()})
+                  "seed": seed, "progress": progress, "resume": True})  # a rerun continues a killed fine-tuning

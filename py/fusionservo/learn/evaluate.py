@@ -31,7 +31,7 @@ from torch.utils.data import DataLoader
 
 from .. import geometry as g
 from ..data.dataset import load as load_dataset
-from .._io import write_json_atomic, write_text_atomic
+from .._io import json_safe, write_json_atomic, write_text_atomic
 from ..geometry import TWIST_CHANNELS
 from .run_folder import RunError, load_run
 from .train import check_same_dataset, open_pairs
@@ -226,15 +226,3 @@ def evaluate(run: str | os.PathLike, split: str = "test", max_pairs: int | None 
     write_json_atomic(out / "metrics.json", result)
     write_text_atomic(out / "table.md", _markdown(run, split, result))
     return result
-
-
-def json_safe(obj):
-    """``obj`` with every NaN or infinite float replaced by ``None`` (JSON has no NaN; a channel with
-    constant targets has no R²)."""
-    if isinstance(obj, dict):
-        return {k: json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [json_safe(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj

@@ -9,13 +9,12 @@ from __future__ import annotations
 import csv
 import io
 import os
-import uuid
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import torch
 
-from .._io import read_json, write_text_atomic
+from .._io import atomic_file, read_json, write_text_atomic
 from ..models import FusionNet, build
 from .config import FORMAT_VERSION
 
@@ -25,13 +24,9 @@ class RunError(ValueError):
 
 
 def save_atomic(obj: dict, path: Path) -> None:
-    """``torch.save`` through a temporary file and ``os.replace``: a reader never sees half a file."""
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
-    with open(tmp, "wb") as f:
+    """``torch.save`` through :func:`~fusionservo._io.atomic_file`: a reader never sees half a file."""
+    with atomic_file(path) as f:
         torch.save(obj, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def load_pt(path: Path, kind: str) -> dict:

@@ -328,7 +328,7 @@ def train(config: Mapping) -> Path:
     try:
         # One writer per run folder (rank 0 of one job); the kernel drops the lock if the job dies.
         with output_lock(run) if rank == 0 else contextlib.nullcontext():
-            state = _check_out(run, resume)
+            state = _check_out(run, resume, clean=rank == 0)
             if world > 1:
                 dist.barrier()  # every process has looked at the folder before rank 0 writes to it
             return _setup_and_train(cfg, run, state, resume, progress, rank, world, local_rank,
@@ -338,20 +338,22 @@ def train(config: Mapping) -> Path:
             dist.destroy_process_group()
 
 
-def _check_out(run: Path, resume: bool) -> dict | None:
-    """The checkpoint to resume from (or ``None``), after checking that ``run`` may be written."""
+def _check_out(run: Path, resume: bool, clean: bool) -> dict | None:
+    """The checkpoint to resume from (or ``None``), after checking that ``run`` may be written;
+    ``clean`` (the lock holder) removes what a killed write of this run left."""
     ckpt_path = run / "checkpoint.pt"
     try:
         check_out_path(run)
     except ValueError as e:
         raise RunError(str(e)) from None
-    for stale in run.glob(".*.tmp") if run.is_dir() else ():
-        stale.unlink(missing_ok=True)  # a checkpoint or JSON write cut short by a killed run
     has_run = (run / "config.json").exists() or ckpt_path.exists()
     if has_run and not resume:
         raise RunError(f"{run} already holds a training run; pass resume=True (--resume) to continue it, or choose another --out")
     if not has_run and run.is_dir() and any(run.iterdir()):
         raise RunError(f"--out {run} is a non-empty folder that is not a run; choose an empty or new folder")
+    if clean and has_run:
+        for stale in run.glob(".*.tmp"):
+            stale.unlink(missing_ok=True)  # a checkpoint or JSON write cut short by a killed run
     return load_pt(ckpt_path, "checkpoint") if resume and ckpt_path.exists() else None
 
 

@@ -309,9 +309,14 @@ def iter_episodes(
     if isinstance(controller, str):
         if controller not in ORACLES:
             raise ValueError(f"controller must be one of {ORACLES} or a callable, got {controller!r}")
-        out = _core.run_oracle_episodes(args, core_settings, controller, float(lam), starts_m, desired_m,
-                                        float(ibvs_side), interaction, paths, scenario, int(image_every))
-        yield from (EpisodeResult.from_core(d) for d in out)
+        # One batch per core count of episodes (Rust runs a batch in parallel without the GIL): a
+        # Ctrl-C is raised between batches, and the finished episodes have been yielded by then.
+        step = os.cpu_count() or 1
+        for a in range(0, len(starts_m), step):
+            out = _core.run_oracle_episodes(args, core_settings, controller, float(lam), starts_m[a:a + step], desired_m,
+                                            float(ibvs_side), interaction, None if paths is None else paths[a:a + step],
+                                            scenario, int(image_every))
+            yield from (EpisodeResult.from_core(d) for d in out)
         return
     if not callable(controller):
         raise ValueError(f"controller must be an oracle name or a callable, got {type(controller).__name__}")
@@ -431,8 +436,8 @@ def run_servo(
         raise ValueError(f"controllers need distinct names to be told apart in the summary, got {labels}")
     for c in controllers:
         check_fits(c, scene)
-    check_replaceable(out, REPORT_KIND, overwrite=False)
     with output_lock(out):
+        check_replaceable(out, REPORT_KIND, overwrite=False)
         mark(out, REPORT_KIND)
         _clear_report(out)
         results: list[EpisodeResult] = []
