@@ -1,7 +1,8 @@
 """DAgger for a servoing policy (Ross, Gordon & Bagnell 2011; issue 11's lever against the states
 a policy meets only in closed loop): roll the policy out from held-in start poses, keep the
 camera poses it visits, label each with the project's label law towards the goal (the expert
-that the policy imitates), and fine-tune the policy on those states mixed with fresh pairs.
+that the policy imitates), and fine-tune the policy on those states — with every earlier
+round's — mixed with fresh pairs.
 
 The states go to ``RUN/dagger/states_<model digest>_*.npz`` (``desired``, ``current``: ``(N, 4, 4)`` world
 poses, written atomically); the fine-tuned network is a new run folder whose ``config.json``
@@ -52,9 +53,10 @@ def collect_states(policy, scene, starts: int = 60, steps: int = 500, seed: int 
 
 def dagger(run: str | os.PathLike, out: str | os.PathLike, starts: int = 60, steps: int = 500, every: int = 10,
            epochs: int = 3, lr: float = 1e-4, seed: int = 1, scenario: str = "sampled", progress: bool = True) -> Path:
-    """One DAgger round on the servo policy of ``run``: rollouts of its exported ONNX policy
-    (exported first if needed) from ``scenario``'s start poses (``sampled``, ``wide``, ``large``), then a fine-tuning run in ``out`` (``epochs`` at constant ``lr``,
-    fresh pairs drawn with ``seed``). Returns the new run folder."""
+    """One DAgger round on the servo policy of ``run``: rollouts of its best network (exported
+    to ONNX) from ``scenario``'s start poses (``sampled``, ``wide``, ``large``), their states added
+    to those of earlier rounds (when ``run`` is itself a DAgger round), then a fine-tuning run in
+    ``out`` (``epochs`` at constant ``lr``, fresh pairs drawn with ``seed``). Returns the new run."""
     from ..loop.servo import STARTS
     from .export import export
     from .train import train
@@ -74,6 +76,10 @@ def dagger(run: str | os.PathLike, out: str | os.PathLike, starts: int = 60, ste
     if not states.is_file():
         desired, current = collect_states(policy, scene, starts, steps, ROLLOUT_SEED, every, STARTS[scenario],
                                           progress=progress)
+        if cfg.get("fresh_states"):
+            # DAgger aggregates: the states of every earlier round stay in the training set.
+            with np.load(cfg["fresh_states"]) as f:
+                desired, current = np.concatenate([f["desired"], desired]), np.concatenate([f["current"], current])
         states.parent.mkdir(exist_ok=True)
         buf = io.BytesIO()
         np.savez(buf, desired=desired, current=current)
