@@ -21,12 +21,20 @@ import pytest
 
 from fusionservo import _core
 
-H = W = 32
-K = np.array([[30.0, 0.0, 15.5], [0.0, 30.0, 15.5], [0.0, 0.0, 1.0]])
 REF = np.array([[1.0, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 0.7], [0, 0, 0, 1]])  # 0.7 m up, looking down
-IMAGE = np.random.default_rng(0).integers(0, 256, (H, W, 3), dtype=np.uint8)
-SCENE = {"image": IMAGE, "k": K, "reference_pose": REF, "normal_world": np.array([0.0, 0.0, 1.0]),
-         "distance_world": 0.0, "fill": np.array([9, 9, 9], np.uint8)}
+
+
+def scene_parts(side: int, focal: float) -> dict:
+    """The six parts of a tiny planar scene: ``side``² noise, pinhole of ``focal`` px, camera at REF."""
+    k = np.array([[focal, 0.0, (side - 1) / 2], [0.0, focal, (side - 1) / 2], [0.0, 0.0, 1.0]])
+    image = np.random.default_rng(0).integers(0, 256, (side, side, 3), dtype=np.uint8)
+    return {"image": image, "k": k, "reference_pose": REF, "normal_world": np.array([0.0, 0.0, 1.0]),
+            "distance_world": 0.0, "fill": np.array([9, 9, 9], np.uint8)}
+
+
+H = W = 32
+SCENE = scene_parts(H, 30.0)
+K, IMAGE = SCENE["k"], SCENE["image"]
 START = REF.copy()
 START[:3, 3] += (0.01, -0.01, 0.02)
 POSE6 = np.array([[0.0, 0.0, 0.7, np.pi, 0.0, 0.0]])

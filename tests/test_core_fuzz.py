@@ -22,6 +22,8 @@ from scipy.spatial.transform import Rotation
 from fusionservo import _core
 from fusionservo import geometry as g
 
+from test_core_errors import REF, scene_parts
+
 BIG = float(np.finfo(np.float64).max)
 #: Values that break naive code: signed zeros, subnormals, overflow-prone magnitudes, NaN and inf.
 SPECIAL = np.array([0.0, -0.0, 5e-324, 1e-300, 1e-8, 1e8, 1e154, -1e154, 1e200, 1e300, BIG, -BIG, np.nan, np.inf, -np.inf])
@@ -450,11 +452,7 @@ def test_dominant_color(data, k, seed, max_iter):
 # Scenes, rendering and episodes: a tiny scene, extreme parameters.
 
 H = W = 12
-K = np.array([[12.0, 0.0, 5.5], [0.0, 12.0, 5.5], [0.0, 0.0, 1.0]])
-REF = np.array([[1.0, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 0.7], [0, 0, 0, 1]])  # 0.7 m up, looking down
-IMAGE = np.random.default_rng(0).integers(0, 256, (H, W, 3), dtype=np.uint8)
-PARTS = {"image": IMAGE, "k": K, "reference_pose": REF, "normal_world": np.array([0.0, 0.0, 1.0]),
-         "distance_world": 0.0, "fill": np.array([9, 9, 9], np.uint8)}
+PARTS = scene_parts(H, 12.0)
 
 
 @st.composite

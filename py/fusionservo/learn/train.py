@@ -132,17 +132,17 @@ def _dataset_record(ds) -> dict:
             "pairs": ds.meta["splits"]["pairs"], "fingerprint": fingerprint(ds)}
 
 
-def check_same_dataset(derived: Mapping, ds, run: Path, override: str | None) -> None:
+def check_same_dataset(derived: Mapping, ds, run: Path, how_to_insist: str, insist: bool = False) -> None:
     """Refuses a dataset other than the one ``run`` was started on: its size, then (runs that
-    recorded one) its :func:`~fusionservo.data.dataset.fingerprint` unless ``override`` is ``None``
-    (the user insisted); ``override`` says how to insist."""
+    recorded one, unless ``insist``) its :func:`~fusionservo.data.dataset.fingerprint`;
+    ``how_to_insist`` ends the message."""
     rec = derived["dataset"]
     if rec["image_size"] != list(ds.image_size) or rec["n_images"] != ds.n_images:
         raise RunError(f"dataset {ds.root} ({ds.n_images} images of {list(ds.image_size)}) is not the one "
                        f"{run} was started on ({rec['n_images']} of {rec['image_size']})")
-    if override is not None and rec.get("fingerprint") not in (None, fingerprint(ds)):
+    if not insist and rec.get("fingerprint") not in (None, fingerprint(ds)):
         raise RunError(f"dataset {ds.root} has changed since {run} was started on it (regenerated or modified: "
-                       f"its fingerprint differs); {override}")
+                       f"its fingerprint differs); {how_to_insist}")
 
 
 def _input_statistics(data: TorchDataset, n: int, mode: str) -> tuple[list[float], list[float]]:
@@ -390,8 +390,8 @@ def _train(cfg: dict, run: Path, state: dict | None, resume: bool, progress: boo
             raise RunError(f"{run} was trained on {state['world_size']} processes; resume it on the same number (got {world})")
     else:
         derived = _derive(cfg, ds)
-    check_same_dataset(derived, ds, run, None if allow_dataset_change else
-                       "pass allow_dataset_change=True (--allow-dataset-change) to resume on it anyway")
+    check_same_dataset(derived, ds, run, "pass allow_dataset_change=True (--allow-dataset-change) to resume on it anyway",
+                       insist=allow_dataset_change)
 
     train_data = open_pairs(cfg, "train", dataset=ds)
     if train_data.channels != derived["in_channels"]:
