@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from fusionservo._folders import MARKER, output_lock
-from fusionservo.cli import main
+from fusionservo.cli import Terminated, main
 from fusionservo.data.scene import Scene
 from fusionservo.loop import servo
 
@@ -98,6 +98,22 @@ def test_the_cli_exits_130_on_ctrl_c(tmp_path, monkeypatch, capsys):
     assert main(["servo", "--size", "32", "--controller", "pbvs", "--out", str(tmp_path / "s")]) == 130
     assert main(["demo", "--quick", "--out", str(tmp_path / "d")]) == 130
     assert capsys.readouterr().err.splitlines() == ["fusionservo: interrupted"] * 2
+
+
+@pytest.mark.parametrize("stop, status", [(KeyboardInterrupt, 130), (Terminated, 143)])
+@pytest.mark.parametrize("failure", [RuntimeError, ValueError])
+def test_a_library_failing_while_it_unwinds_an_interrupt_still_exits_as_interrupted(
+        tmp_path, monkeypatch, capsys, stop, status, failure):
+    # torch.save does this: its zip writer's __exit__ raises RuntimeError over our SIGTERM
+    def interrupted_inside_a_library(*args, **kwargs):
+        try:
+            raise stop
+        finally:
+            raise failure("unexpected pos 4026048 vs 4025936")
+
+    monkeypatch.setattr(servo, "run_servo", interrupted_inside_a_library)
+    assert main(["servo", "--size", "32", "--controller", "pbvs", "--out", str(tmp_path / "s")]) == status
+    assert capsys.readouterr().err.splitlines()[-1].startswith("fusionservo: ")
 
 
 def test_a_rerun_leaves_only_what_its_summary_lists(scene, tmp_path):

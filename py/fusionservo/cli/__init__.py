@@ -203,6 +203,17 @@ def _on_sigterm(signum, frame) -> None:
     raise Terminated()
 
 
+def _interrupt_behind(e: BaseException) -> KeyboardInterrupt | None:
+    """The Ctrl-C or SIGTERM this exception was raised while handling, if any."""
+    seen = set()
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return e
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; bad input exits 2 with a one-line message, Ctrl-C exits
     130 and SIGTERM 143 (the shell's statuses) once the command has written what it had completed."""
@@ -218,7 +229,12 @@ def main(argv: list[str] | None = None) -> int:
             return int(e.code or 0)
         try:
             return args.func(args)
-        except (ValueError, OSError) as e:
+        except Exception as e:
+            stop = _interrupt_behind(e)
+            if stop is not None:  # a library failed while unwinding our interrupt (torch.save does)
+                raise stop from e
+            if not isinstance(e, (ValueError, OSError)):
+                raise
             print(f"fusionservo {args.command}: error: {e}", file=sys.stderr)
             return 2
     except KeyboardInterrupt as e:
