@@ -69,9 +69,11 @@ def test_one_round_end_to_end(base, tmp_path, capsys):
     meta = json.loads((tmp_path / "d1" / "config.json").read_text())
     assert meta["config"]["fresh_states"] == str(states[0]) and meta["config"]["init_run"] == str(src)
     assert main(["dagger", "--run", str(tmp_path / "d1"), "--out", str(tmp_path / "d2"), "--starts", "2", "--steps", "6",
-                 "--every", "2", "--epochs", "1", "--quiet"]) == 0
+                 "--every", "2", "--epochs", "1", "--pairs", "8", "--quiet"]) == 0
+    assert json.loads((tmp_path / "d2" / "config.json").read_text())["config"]["train_pairs_per_epoch"] == 8
     with np.load(states[0]) as first, np.load(next((tmp_path / "d1" / "dagger").glob("states_*.npz"))) as second:
         n1 = len(first["current"])
         assert len(second["current"]) > n1  # round 2 keeps round 1's states and adds its own
         np.testing.assert_array_equal(second["current"][:n1], first["current"])
     assert main(["dagger", "--run", str(src), "--out", str(tmp_path / "d3"), "--starts", "0"]) == 2
+    assert main(["dagger", "--run", str(src), "--out", str(tmp_path / "d3"), "--pairs", "0"]) == 2

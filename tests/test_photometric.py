@@ -126,10 +126,10 @@ class TestServo:
 
 class TestCoarseToFine:
     @staticmethod
-    def _switcher(costs, tau_in=1000.0, tau_out=2000.0) -> CoarseToFine:
+    def _switcher(costs, tau_in=1000.0, tau_out=2000.0, give_up=None) -> CoarseToFine:
         it = iter(costs)
         return CoarseToFine(lambda c, d: np.full(6, 1.0), lambda c, d: np.full(6, 2.0), tau_in, tau_out,
-                            cost=lambda c, d: next(it))
+                            cost=lambda c, d: next(it), give_up=give_up)
 
     def test_hysteresis(self):
         costs = [5000, 1500, 900, 1500, 1999, 2001, 1500, 999, 3000]
@@ -140,9 +140,28 @@ class TestCoarseToFine:
         assert ctf.stages == expected
         assert commands == [2.0 if s == "fine" else 1.0 for s in expected]
         assert ctf.switches == 4 and ctf.stage == "coarse"
-        assert ctf.report() == {"switches": 4, "coarse_steps": 5, "fine_steps": 4, "first_fine_step": 2}
+        assert ctf.report() == {"switches": 4, "coarse_steps": 5, "fine_steps": 4, "first_fine_step": 2,
+                                "gave_up_step": None}
         ctf.reset()
         assert (ctf.stage, ctf.switches, ctf.stages, ctf.costs) == ("coarse", 0, [], [])
+
+    def test_a_coarse_stage_that_drives_away_is_given_up_for_the_episode(self):
+        # The cost rises 0.151 above the coarse stage's lowest (0.50) at call 3: the fine stage
+        # takes over and keeps the camera even above τ_out, until reset.
+        costs = [0.60, 0.50, 0.64, 0.651, 0.90, 0.95]
+        ctf = self._switcher(costs, tau_in=0.2, tau_out=0.4, give_up=0.15)
+        img = np.zeros((4, 4, 3), np.uint8)
+        for _ in costs:
+            ctf(img, img)
+        assert ctf.stages == ["coarse"] * 3 + ["fine"] * 3
+        assert ctf.report()["gave_up_step"] == 3 and ctf.switches == 1
+        ctf.reset()
+        assert ctf.gave_up is None and ctf._lowest == math.inf
+        # Falling costs never trigger it, however high they start.
+        ctf = self._switcher([0.9, 0.8, 0.7, 0.6], tau_in=0.2, tau_out=0.4, give_up=0.15)
+        for _ in range(4):
+            ctf(img, img)
+        assert ctf.stages == ["coarse"] * 4 and ctf.gave_up is None
 
     def test_no_chattering_between_thresholds(self):
         # A cost oscillating between τ_in and τ_out keeps whichever stage is in charge.
@@ -166,6 +185,8 @@ class TestCoarseToFine:
             CoarseToFine(servo, lambda c, d: np.zeros(6))
         with pytest.raises(ValueError, match="callables"):
             CoarseToFine("pbvs", servo)
+        with pytest.raises(ValueError, match="give_up must be finite and > 0"):
+            CoarseToFine(servo, servo, give_up=0.0)
 
 
 class TestByName:
@@ -194,5 +215,5 @@ class TestByName:
         start = g.pose_to_matrix(scene.reference_pose) @ g.pose_to_matrix([0.002, 0, 0, 0, 0, 0])
         results = run_episodes(scene, ctf, np.stack([start, start]), settings=LoopSettings(robot="free", max_steps=5))
         for r in results:  # … in each episode afresh (reset between episodes)
-            assert r.extra == {"switches": 1, "coarse_steps": 0, "fine_steps": 5, "first_fine_step": 0}
+            assert r.extra == {"switches": 1, "coarse_steps": 0, "fine_steps": 5, "first_fine_step": 0, "gave_up_step": None}
         assert not calls

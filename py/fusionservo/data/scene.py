@@ -30,7 +30,10 @@ from .. import geometry as g
 from .._io import as_float_array, batch, check_rgb
 
 #: Real photographs bundled with scikit-image, usable as ``builtin:NAME``.
-BUILTIN_SCENES = ("coffee", "astronaut", "chelsea", "rocket", "immunohistochemistry", "hubble_deep_field")
+BUILTIN_SCENES = ("coffee", "astronaut", "chelsea", "rocket", "immunohistochemistry", "hubble_deep_field", "retina",
+                  "motorcycle", "camera", "brick", "grass", "gravel", "moon", "coins", "clock", "page")
+#: Grey photographs among them: their one channel is repeated into R, G and B.
+GREY_BUILTINS = frozenset({"camera", "brick", "grass", "gravel", "moon", "coins", "clock", "page"})
 DEFAULT_SCENE = "builtin:coffee"
 DEFAULT_POSE = (0.0, 0.0, 0.746, math.pi, 0.0, 0.0)
 DEFAULT_SIZE = 227
@@ -47,7 +50,10 @@ def load_image(spec: str) -> np.ndarray:
             raise ValueError(f"unknown built-in scene {name!r}; choose one of {', '.join(BUILTIN_SCENES)}")
         import skimage.data
 
-        image = getattr(skimage.data, name)()
+        # motorcycle: the left view of the Middlebury stereo pair scikit-image ships.
+        image = skimage.data.stereo_motorcycle()[0] if name == "motorcycle" else getattr(skimage.data, name)()
+        if name in GREY_BUILTINS:
+            image = np.repeat(image[..., None], 3, axis=2)
     else:
         import cv2
 

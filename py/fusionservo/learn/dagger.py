@@ -52,15 +52,19 @@ def collect_states(policy, scene, starts: int = 60, steps: int = 500, seed: int 
 
 
 def dagger(run: str | os.PathLike, out: str | os.PathLike, starts: int = 60, steps: int = 500, every: int = 10,
-           epochs: int = 3, lr: float = 1e-4, seed: int = 1, scenario: str = "sampled", progress: bool = True) -> Path:
+           epochs: int = 3, lr: float = 1e-4, seed: int = 1, scenario: str = "sampled", pairs: int | None = None,
+           progress: bool = True) -> Path:
     """One DAgger round on the servo policy of ``run``: rollouts of its best network (exported
     to ONNX) from ``scenario``'s start poses (``sampled``, ``wide``, ``large``), their states added
     to those of earlier rounds (when ``run`` is itself a DAgger round), then a fine-tuning run in
-    ``out`` (``epochs`` at constant ``lr``, fresh pairs drawn with ``seed``). Returns the new run."""
+    ``out`` (``epochs`` at constant ``lr``, ``pairs`` fresh pairs per epoch — default the source
+    run's — drawn with ``seed``, every visited state besides). Returns the new run."""
     from ..loop.servo import STARTS
     from .export import export
     from .train import train
 
+    if pairs is not None and (isinstance(pairs, bool) or not isinstance(pairs, (int, np.integer)) or pairs < 1):
+        raise ValueError(f"pairs must be an integer ≥ 1, got {pairs!r}")
     if scenario not in STARTS:
         raise ValueError(f"scenario must be one of {tuple(STARTS)}, got {scenario!r}")
     run = Path(run)
@@ -88,6 +92,7 @@ def dagger(run: str | os.PathLike, out: str | os.PathLike, starts: int = 60, ste
     keep = ("data", "preset", "maps", "use_images", "arch", "input_size", "dropout", "batch_size", "weight_decay",
             "train_pairs_per_epoch", "train_source", "fresh_scales", "fresh_scenes", "val_pairs", "eval_pairs", "lam",
             "input_norm", "standardize_labels", "workers", "device", "amp", "channels_last", "deterministic")
-    return train({**{k: cfg[k] for k in keep if k in cfg}, "out": str(out), "init_run": str(run), "fresh_states": str(states),
+    fresh = {} if pairs is None else {"train_pairs_per_epoch": int(pairs)}
+    return train({**{k: cfg[k] for k in keep if k in cfg}, **fresh, "out": str(out), "init_run": str(run), "fresh_states": str(states),
                   "epochs": epochs, "lr": lr, "lr_drop_factor": None, "lr_drop_period": None, "patience": None,
                   "seed": seed, "progress": progress, "resume": True})  # a rerun continues a killed fine-tuning

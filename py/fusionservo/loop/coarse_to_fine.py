@@ -19,6 +19,9 @@ Controller = Callable[[np.ndarray, np.ndarray], np.ndarray]
 #: image's 2·var(I*)), measured on the 227×227 coffee and astronaut scenes (see CoarseToFine).
 TAU_IN = 0.20
 TAU_OUT = 0.40
+#: Default rise of the relative cost above its lowest value in the coarse stage at which the
+#: coarse stage is judged to drive the camera away and is dropped for the episode (see CoarseToFine).
+GIVE_UP = 0.15
 
 
 class CoarseToFine:
@@ -32,6 +35,11 @@ class CoarseToFine:
     - the stage starts as ``"coarse"`` (and again after :meth:`reset`);
     - in ``"coarse"``: if ``c < tau_in`` the stage becomes ``"fine"``;
     - in ``"fine"``: if ``c > tau_out`` the stage becomes ``"coarse"`` (``tau_out > tau_in``: hysteresis);
+    - in ``"coarse"``, with ``c_min`` the lowest cost of the coarse stage so far in the episode:
+      if ``c > c_min + give_up`` the policy is making the two images less alike — it drives the
+      camera away, as a policy does on a photograph unlike those it was trained on — so the
+      stage becomes ``"fine"`` for the rest of the episode (the fine stage then works from
+      wherever the camera is, however large the cost; ``give_up=None``: never);
     - the command is that of the stage after the update.
 
     ``tau_in`` must lie inside the fine stage's basin of convergence with margin, and ``tau_out``
@@ -48,13 +56,19 @@ class CoarseToFine:
     and astronaut's ≈ 0.42 (4 of 4 starts below, 2 of 4 in 0.5–0.6, 20 dataset and σ×2 starts), so
     τ_in = 0.20 holds on both.
 
+    ``give_up`` = 0.15 lies above every rise of the cost along the coarse stage of a policy on
+    the photograph it was trained on (README, issue 11 findings) and well below the rise on an
+    unseen one.
+
     Attributes: ``stage`` (the stage that produced the last command), ``switches`` (number of stage
-    changes since the last reset), ``stages`` and ``costs`` (per call, since the last reset).
+    changes since the last reset), ``gave_up`` (the call at which the coarse stage was dropped, or
+    None), ``stages`` and ``costs`` (per call, since the last reset).
     The state persists across calls: call :meth:`reset` before each new episode.
     """
 
     def __init__(self, coarse: Controller, fine: Controller, tau_in: float = TAU_IN, tau_out: float = TAU_OUT,
-                 cost: Callable[[np.ndarray, np.ndarray], float] | None = None, name: str | None = None):
+                 cost: Callable[[np.ndarray, np.ndarray], float] | None = None, name: str | None = None,
+                 give_up: float | None = GIVE_UP):
         if not (callable(coarse) and callable(fine)):
             raise ValueError(f"coarse and fine must be callables (current, desired) → twist, got {type(coarse).__name__} and {type(fine).__name__}")
         if cost is None:
@@ -65,8 +79,11 @@ class CoarseToFine:
                 return fine.cost(current, desired) / fine.contrast(desired)
         if not (math.isfinite(tau_in) and math.isfinite(tau_out) and 0 <= tau_in < tau_out):
             raise ValueError(f"thresholds must be finite with 0 ≤ tau_in < tau_out, got tau_in={tau_in}, tau_out={tau_out}")
+        if give_up is not None and not (math.isfinite(give_up) and give_up > 0):
+            raise ValueError(f"give_up must be finite and > 0 (or None: never), got {give_up}")
         self.coarse, self.fine, self.cost = coarse, fine, cost
         self.tau_in, self.tau_out = float(tau_in), float(tau_out)
+        self.give_up = None if give_up is None else float(give_up)
         self.name = name or f"coarse-to-fine({getattr(coarse, 'name', 'coarse')}→{getattr(fine, 'name', 'fine')})"
         self.reset()
 
@@ -74,6 +91,8 @@ class CoarseToFine:
         """Back to the coarse stage, with empty per-call records (start of an episode)."""
         self.stage = "coarse"
         self.switches = 0
+        self.gave_up: int | None = None
+        self._lowest = math.inf
         self.stages: list[str] = []
         self.costs: list[float] = []
 
@@ -86,9 +105,14 @@ class CoarseToFine:
 
     def update(self, c: float) -> str:
         """Applies the switch rule to the cost ``c`` and returns the stage in charge."""
-        if self.stage == "coarse" and c < self.tau_in:
-            self.stage, self.switches = "fine", self.switches + 1
-        elif self.stage == "fine" and c > self.tau_out:
+        if self.stage == "coarse":
+            self._lowest = min(self._lowest, c)
+            drives_away = self.give_up is not None and c > self._lowest + self.give_up
+            if drives_away:
+                self.gave_up = len(self.stages)
+            if c < self.tau_in or drives_away:
+                self.stage, self.switches = "fine", self.switches + 1
+        elif self.stage == "fine" and c > self.tau_out and self.gave_up is None:
             self.stage, self.switches = "coarse", self.switches + 1
         self.stages.append(self.stage)
         self.costs.append(float(c))
@@ -100,10 +124,11 @@ class CoarseToFine:
         return np.asarray(controller(current, desired), np.float64)
 
     def report(self) -> dict:
-        """Per-episode record for ``EpisodeResult.extra``: switches, steps per stage, first fine step."""
+        """Per-episode record for ``EpisodeResult.extra``: switches, steps per stage, first fine step,
+        the step at which the coarse stage was given up (or None)."""
         first = self.stages.index("fine") if "fine" in self.stages else None
         return {"switches": self.switches, "coarse_steps": self.stages.count("coarse"),
-                "fine_steps": self.stages.count("fine"), "first_fine_step": first}
+                "fine_steps": self.stages.count("fine"), "first_fine_step": first, "gave_up_step": self.gave_up}
 
 
-__all__ = ["CoarseToFine", "TAU_IN", "TAU_OUT"]
+__all__ = ["CoarseToFine", "TAU_IN", "TAU_OUT", "GIVE_UP"]
