@@ -42,7 +42,8 @@ def test_quick_demo_writes_the_whole_report(tmp_path, capsys):
     assert set(summary["servo"]["sampled"]) == {"pbvs", "photometric", "policy-no-fusion", "policy-surf", "coarse-to-fine"}
     for agg in summary["servo"].values():
         assert {"success_rate", "strict_success_rate", "median_final_translation_error_m"} <= set(next(iter(agg.values())))
-    assert (tmp_path / "runs" / "surf" / "export" / "model.onnx").is_file()
+    assert (tmp_path / "runs" / "surf-dagger" / "export" / "model.onnx").is_file()
+    assert summary["budget"]["dagger"]["starts"] == 2 and any(s["stage"] == "dagger surf" for s in summary["stages"])
     assert (tmp_path / "data" / "maps" / "surf" / "maps.npy").is_file()
     index = (tmp_path / "index.md").read_text()
     assert "Offline evaluation" in index and "Closed loop on the UR5" in index

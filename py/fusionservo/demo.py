@@ -5,12 +5,14 @@
 2. ``generate``: 600 views of the scene (default ``builtin:coffee``) at 227×227 (seed 000 §3);
 3. ``maps``: SURF point maps of every image;
 4. ``train``: the no-fusion and the SURF-fusion policy, the ``servo`` preset (fresh pose pairs
-   rendered on the fly, ``resnet18-half``) cut to the budget's ``train`` keys;
+   rendered on the fly, ``resnet18-half``) cut to the budget's ``train`` keys, then one DAgger
+   round each (:mod:`fusionservo.learn.dagger`, the budget's ``dagger`` keys);
 5. ``evaluate``: the offline per-channel MSE tables (seed 000 Table 2 units) on test pairs;
 6. ``export``: both networks to ONNX;
 7. ``servo``: closed-loop episodes on the UR5 from held-out starts and from seed 000's online
-   scenario: PBVS (ground truth), photometric servoing alone, both policies alone, and
-   coarse-to-fine (the no-fusion policy, then photometric servoing);
+   scenario: PBVS (ground truth), photometric servoing alone, both policies alone (antisymmetric,
+   see :class:`fusionservo.loop.servo.PolicyController`), and coarse-to-fine (the no-fusion
+   policy, then photometric servoing);
 8. ``REPORT/index.md`` with every table and figure.
 
 The default budget fits ≈ 15 minutes on a 2-core machine; ``quick=True`` shrinks every stage
@@ -39,13 +41,14 @@ class DemoBudget:
     size: int = 227
     train: tuple = (("epochs", 3), ("train_pairs_per_epoch", 4000), ("lr_drop_period", 2), ("val_pairs", 200),
                     ("eval_pairs", 1000))
+    dagger: tuple = (("starts", 20), ("steps", 200), ("every", 4), ("epochs", 1), ("pairs", 2000))
     episodes: int = 10
     max_steps: int = 500
 
 
 QUICK = DemoBudget(n_images=12, size=48, train=(("epochs", 1), ("train_pairs_per_epoch", 32), ("val_pairs", 16),
                                                ("eval_pairs", 32), ("input_size", 32), ("batch_size", 8), ("norm_pairs", 16)),
-                   episodes=2, max_steps=15)
+                   dagger=(("starts", 2), ("steps", 6), ("every", 2), ("epochs", 1), ("pairs", 16)), episodes=2, max_steps=15)
 
 
 #: The laws of the label-law check, by loop controller name.
@@ -129,6 +132,7 @@ def run_demo(out: str | os.PathLike = "runs/demo", quick: bool = False, progress
     returns (and writes) ``summary.json``."""
     from .data.dataset import generate
     from .data.scene import Scene
+    from .learn.dagger import dagger
     from .learn.evaluate import evaluate
     from .learn.export import export
     from .learn.train import train
@@ -154,9 +158,11 @@ def run_demo(out: str | os.PathLike = "runs/demo", quick: bool = False, progress
             cfg = {"data": str(ds.root), "out": str(out / "runs" / name), "preset": "servo", "maps": maps, "seed": 0,
                    "progress": progress, "resume": True, **dict(budget.train)}  # a rerun continues a killed training
             run = _stage(f"train {name}", log, train, cfg)
+            run = _stage(f"dagger {name}", log, dagger, run, out / "runs" / f"{name}-dagger", progress=progress,
+                         **dict(budget.dagger))
             offline[name] = _stage(f"evaluate {name}", log, evaluate, run, "test", progress=progress)
             models[name] = _stage(f"export {name}", log, export, run, "onnx")
-        policies = {n: PolicyController(load_policy(models[n]), f"policy-{n}") for n in models}
+        policies = {n: PolicyController(load_policy(models[n]), f"policy-{n}", antisymmetric=True) for n in models}
         photometric = PhotometricServo.for_scene(the_scene)
         controllers = ["pbvs", photometric, *policies.values(),
                        CoarseToFine(policies["no-fusion"], photometric, name="coarse-to-fine")]
@@ -167,8 +173,10 @@ def run_demo(out: str | os.PathLike = "runs/demo", quick: bool = False, progress
             "seed000-online": _stage("servo seed 000 online", log, run_servo, the_scene, controllers, out / "servo-online",
                                      scenario="seed000-online", settings=settings, progress=progress),
         }
-        summary = {"scene": scene, "budget": {k: (dict(v) if k == "train" else v) for k, v in budget.__dict__.items()},
-                   "quick": quick, "training": "the servo preset (learn.config) with the budget's train keys overriding it",
+        summary = {"scene": scene, "budget": {k: (dict(v) if k in ("train", "dagger") else v)
+                                              for k, v in budget.__dict__.items()},
+                   "quick": quick, "training": "the servo preset (learn.config) with the budget's train keys overriding "
+                                               "it, then one DAgger round with the budget's dagger keys",
                    "label_law": law, "dataset": str(ds.root), "offline": offline,
                    "servo": {k: v["aggregate"] for k, v in servo_runs.items()}, "stages": log}
         write_json_atomic(out / "summary.json", summary, default=float)
@@ -189,7 +197,8 @@ def _write_index(out: Path, summary: dict, servo_runs: dict) -> None:
     lines = [
         "# fusionservo demo report", "",
         f"Scene `{summary['scene']}`. Networks: the `servo` preset cut to "
-        + ", ".join(f"{k} = {v}" for k, v in summary["budget"]["train"].items()) + ". "
+        + ", ".join(f"{k} = {v}" for k, v in summary["budget"]["train"].items()) + ", then one DAgger round ("
+        + ", ".join(f"{k} = {v}" for k, v in summary["budget"]["dagger"].items()) + "); policies run antisymmetric. "
         f"Quick mode: {summary['quick']}. Stage timings: "
         + ", ".join(f"{s['stage']} {s['seconds']} s" for s in summary["stages"]) + ".", "",
         "## 1. The label law of seed 000 Alg. 3 (free camera, λ = 0.25, seed 000's online poses)", "",
@@ -198,7 +207,7 @@ def _write_index(out: Path, summary: dict, servo_runs: dict) -> None:
         "## 2. Dataset", "", f"`{summary['dataset']}` — ![montage](data/samples/montage.png)", "",
         "## 3. Offline evaluation on test pairs (seed 000 Table 2 units: m/s and rad/s, ×10⁻⁶)", "",
         _table(off_rows, ["model"] + chans), "",
-        "Per-model tables and plots: `runs/<model>/eval/test/`.", "",
+        "Per-model tables and plots: `runs/<model>-dagger/eval/test/`.", "",
     ]
     for key, run in servo_runs.items():
         folder = "servo-sampled" if key == "sampled" else "servo-online"
