@@ -10,7 +10,8 @@ logging off, on with every image, and on with every 10th image. Target ≥ 1000 
 (3) The full loop with the ONNX SURF policy (render, SURF maps of the current image, network,
 kinematics). Target ≥ 60 Hz. Stage times are measured separately in the same run. Both also for
 the ``cpu`` preset's network, which resizes its input to 112×112 inside the model, and for the
-``servo`` preset's (``resnet18-half`` at 112×112), the one issue 11 deploys.
+``servo`` preset's (``resnet18-half`` at 112×112), and the no-fusion one issue 11 deploys,
+run antisymmetric (both image orders, one batch of two).
 (4) The same cpu-preset policy in the headless binary ``fusionservo-loop`` (release build, embedded
 Python): steps/s from two runs of N and 1 steps, so interpreter start and model load cancel.
 """
@@ -90,13 +91,15 @@ def main() -> None:
         runs = {size: train({"data": str(ds.root), "out": str(tmp / f"run{size}"), "preset": "cpu", "maps": ["surf"],
                              "input_size": size, "epochs": 1, "train_pairs_per_epoch": 16, "val_pairs": 8, "batch_size": 8,
                              "norm_pairs": 8, "progress": False}) for size in (227, 112)}
-        servo_run = train({"data": str(ds.root), "out": str(tmp / "run-servo"), "preset": "servo", "maps": ["surf"],
-                           "epochs": 1, "train_pairs_per_epoch": 16, "val_pairs": 8, "batch_size": 8, "norm_pairs": 8,
-                           "progress": False})
+        servo_runs = {maps: train({"data": str(ds.root), "out": str(tmp / f"run-servo-{maps or 'none'}"), "preset": "servo",
+                                   "maps": [maps] if maps else [], "epochs": 1, "train_pairs_per_epoch": 16,
+                                   "val_pairs": 8, "batch_size": 8, "norm_pairs": 8, "progress": False})
+                      for maps in ("surf", None)}
         run = runs[227]
         onnx_path, ts_path = export(run, "onnx"), export(run, "torchscript")
         cpu_policy = load_policy(export(runs[112], "onnx"))
-        servo_policy = load_policy(export(servo_run, "onnx"))
+        servo_policy = load_policy(export(servo_runs["surf"], "onnx"))
+        deployed = load_policy(export(servo_runs[None], "onnx"))  # issue 11's: no fusion, run antisymmetric
         _, model = load_run(run)
         model.eval()
         x = torch.rand(1, 8, 227, 227)
@@ -126,18 +129,24 @@ def main() -> None:
         latency["onnxruntime, servo preset (resnet18-half, 112)"] = median_ms(lambda: servo_policy._run(x.numpy()), args.repeat)
         loop["ONNX SURF policy, servo preset"] = steps_per_s(scene, PolicyController(servo_policy, "surf-onnx-servo"),
                                                              max(20, args.steps // 4))
+        # What issue 11 deploys: the no-fusion servo-preset policy on both image orders, one batch of two.
+        x6 = np.repeat(x.numpy()[:, :6], 2, axis=0)
+        latency["onnxruntime, servo preset, no fusion, batch 2 (antisymmetric)"] = median_ms(lambda: deployed._run(x6),
+                                                                                           args.repeat)
+        loop["ONNX policy, servo preset, no fusion, antisymmetric"] = steps_per_s(
+            scene, PolicyController(deployed, "nofusion-onnx-servo", antisymmetric=True), max(20, args.steps // 4))
         headless = binary_steps_per_s(scene, ds.root, Path(cpu_policy.path), max(20, args.steps // 4), tmp)
         if headless is not None:
             loop["fusionservo-loop, cpu preset policy"] = headless
     print("batch-1 latency, SURF ResNet-18 (8×227×227), median:")
     for k, v in latency.items():
-        print(f"  {k:<48}{v:8.2f} ms")
+        print(f"  {k:<64}{v:8.2f} ms")
     print("stage times, median:")
     for k, v in stages.items():
         print(f"  {k:<44}{v:8.3f} ms")
     print("closed loop on the UR5 at 227×227:")
     for k, v in loop.items():
-        print(f"  {k:<36}{v:9.1f} steps/s")
+        print(f"  {k:<52}{v:9.1f} steps/s")
     print(json.dumps({"latency_ms": latency, "stages_ms": stages, "loop_steps_per_s": loop, "torch_threads": torch.get_num_threads()}))
 
 
