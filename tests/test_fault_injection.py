@@ -44,7 +44,7 @@ def _wait_for(p: subprocess.Popen, lock: Path, timeout: float = 600) -> float:
     """Seconds until ``lock`` appears (the command has started writing), or the process ends."""
     t0 = time.perf_counter()
     while not lock.exists() and p.poll() is None and time.perf_counter() - t0 < timeout:
-        time.sleep(0.02)
+        time.sleep(0.002)
     return time.perf_counter() - t0
 
 
@@ -58,9 +58,10 @@ def finish(args: list[str], lock: Path | None = None) -> tuple[float, float]:
     return t_lock, time.perf_counter() - t0
 
 
-def killed(args: list[str], lock: Path, after: float, sig: int) -> None:
+def killed(args: list[str], lock: Path, after: float, sig: int) -> bool:
     """Starts the command, waits until it writes (holds ``lock``), then ``after`` seconds, and sends
-    ``sig``; the command must have been killed by it (SIGTERM: our clean exit 143)."""
+    ``sig``; the command must have been killed by it (SIGTERM: our clean exit 143). False if it
+    finished before the kill point (then its output is whole and the caller compares it)."""
     p = cli(args)
     _wait_for(p, lock)
     try:
@@ -71,8 +72,9 @@ def killed(args: list[str], lock: Path, after: float, sig: int) -> None:
         # SIGTERM: 143 is our clean stop; -15 means it landed after main() had returned and put the
         # default handler back (the work was done), which the rerun check covers as well.
         assert p.returncode in ((-signal.SIGKILL,) if sig == signal.SIGKILL else (143, -signal.SIGTERM)), err
-        return
-    pytest.fail(f"{args[0]} finished {after:.2f} s after taking its lock, before the kill")
+        return True
+    assert p.returncode == 0, p.stderr.read()
+    return False
 
 
 def kill_points(timing: tuple[float, float], seed: int) -> list[float]:
@@ -97,7 +99,7 @@ def kill_and_rerun(args: list, tmp_path: Path, seed: int, summary: str, result, 
     timing = finish([*args, tmp_path / "ref"], lock_file(tmp_path / "ref"))
     for k, (after, sig) in enumerate(zip(kill_points(timing, seed), signals)):
         out = tmp_path / f"run{k}"
-        killed([*args, out], lock_file(out), after, sig)
+        assert killed([*args, out], lock_file(out), after, sig), f"{args[0]} finished before the kill"
         if (out / summary).exists():
             json.loads((out / summary).read_text())
         finish([*args, out])
@@ -134,9 +136,15 @@ def test_maps(data, tmp_path):
     shutil.copytree(data.root, ref)
     timing = finish(["maps", "--data", ref, "--kind", "surf", "--quiet"], lock_file(ref / "maps" / "surf"))
     for k, (after, sig) in enumerate(zip(kill_points(timing, 2), SIGNALS)):
-        root = tmp_path / f"ds{k}"
-        shutil.copytree(data.root, root)
-        killed(["maps", "--data", root, "--kind", "surf", "--quiet"], lock_file(root / "maps" / "surf"), after, sig)
+        # Maps of a tiny dataset take a few ms once locked: a run that beats the kill point is
+        # tried again on a fresh copy with an earlier one, down to the moment the lock appears.
+        for attempt, wait in enumerate((after, after / 4, 0.0)):
+            root = tmp_path / f"ds{k}-{attempt}"
+            shutil.copytree(data.root, root)
+            if killed(["maps", "--data", root, "--kind", "surf", "--quiet"], lock_file(root / "maps" / "surf"), wait, sig):
+                break
+        else:
+            pytest.fail("maps finished before every kill point")
         if loads(load_maps, root, "surf"):
             assert np.array_equal(load_maps(root, "surf").maps, load_maps(ref, "surf").maps)
         finish(["maps", "--data", root, "--kind", "surf", "--quiet"])
@@ -149,7 +157,7 @@ def test_train(data, tmp_path):
     want = torch.load(tmp_path / "ref" / "checkpoint.pt", weights_only=True)["model"]
     for k, (after, sig) in enumerate(zip(kill_points(timing, 3), SIGNALS)):
         out = tmp_path / f"run{k}"
-        killed(["train", "--data", data.root, *TRAIN, "--out", out], lock_file(out), after, sig)
+        assert killed(["train", "--data", data.root, *TRAIN, "--out", out], lock_file(out), after, sig), "train finished first"
         if (out / "checkpoint.pt").exists():
             load_pt(out / "checkpoint.pt", "checkpoint")  # whole, or not there
         resume = ["--resume"] if (out / "config.json").exists() else []
