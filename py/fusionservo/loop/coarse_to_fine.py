@@ -57,8 +57,9 @@ class CoarseToFine:
     τ_in = 0.20 holds on both.
 
     ``give_up`` = 0.15 lies above every rise of the cost along the coarse stage of a policy on
-    the photograph it was trained on (README, issue 11 findings) and well below the rise on an
-    unseen one.
+    the photograph it was trained on (it never fired on 60 `wide` and `large` coffee starts,
+    README, issue 11 findings). On an unseen photograph it fires late or not at all: such a
+    policy can lower the cost while it moves the camera away.
 
     Attributes: ``stage`` (the stage that produced the last command), ``switches`` (number of stage
     changes since the last reset), ``gave_up`` (the call at which the coarse stage was dropped, or
