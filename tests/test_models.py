@@ -128,13 +128,16 @@ def test_ribeiro_is_glorot_initialized_and_refuses_pretrained(state_dicts):
         build("ribeiro", 8, pretrained=state_dicts["resnet18"][0])
 
 
-def test_half_width_resnet18_is_resnet18_at_half_the_channels(state_dicts):
-    half, full = build("resnet18-half", 8, input_size=64), build("resnet18", 8, input_size=64)
-    widths = [m.out_channels for m in half.modules() if isinstance(m, nn.Conv2d)]
-    assert widths == [m.out_channels // 2 for m in full.modules() if isinstance(m, nn.Conv2d)]
-    assert half(torch.rand(2, 8, 64, 64)).shape == (2, 6)
+@pytest.mark.parametrize("arch,divisor", [("resnet18-half", 2), ("resnet18-quarter", 4)])
+def test_narrow_resnet18_is_resnet18_at_a_fraction_of_the_channels(state_dicts, arch, divisor):
+    narrow, full = build(arch, 8, input_size=64), build("resnet18", 8, input_size=64)
+    widths = [m.out_channels for m in narrow.modules() if isinstance(m, nn.Conv2d)]
+    assert widths == [m.out_channels // divisor for m in full.modules() if isinstance(m, nn.Conv2d)]
+    assert narrow(torch.rand(2, 8, 64, 64)).shape == (2, 6)
     with pytest.raises(ValueError, match="no torchvision weights"):
-        build("resnet18-half", 8, pretrained=state_dicts["resnet18"][0])
+        build(arch, 8, pretrained=state_dicts["resnet18"][0])
+    with pytest.raises(ValueError, match="no dropout"):
+        build(arch, 8, dropout=0.5)
 
 
 def test_scratch_models_record_nothing_downloaded(monkeypatch):
@@ -172,7 +175,7 @@ def test_build_rejects_bad_arguments():
         build("alexnet", 8, input_size=48)
     with pytest.raises(ValueError, match="no dropout"):
         build("resnet18", 8, dropout=0.5)
-    assert set(ARCHS) == {"resnet18", "resnet18-half", "alexnet", "ribeiro"}
+    assert set(ARCHS) == {"resnet18", "resnet18-half", "resnet18-quarter", "alexnet", "ribeiro"}
 
 
 @pytest.mark.parametrize("n_in,n_out", [((1, 1), (6, 6)), ((13, 15), (6, 6)), ((7, 5), (3, 4)), ((6, 6), (6, 6))])

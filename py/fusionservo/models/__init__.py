@@ -9,6 +9,8 @@ Architectures (``arch``):
 - ``"resnet18"`` — seed 000 Fig. 2;
 - ``"resnet18-half"`` — the same layout at half width (32–256 channels), from scratch only: the
   trunk of the ``servo`` preset, about 3.6× the training throughput of ResNet-18 on 2 cores;
+- ``"resnet18-quarter"`` — the same layout at quarter width (16–128 channels), from scratch only:
+  2.3× the training throughput of ``resnet18-half`` at 112×112 on 2 cores;
 - ``"alexnet"`` — seed 001 Fig. 4, fully connected layers kept except the last;
 - ``"ribeiro"`` — Ribeiro et al.'s direct-regression CNN, seed 001's from-scratch baseline,
   Glorot-initialized (:mod:`.ribeiro` says where its layer list comes from).
@@ -25,9 +27,9 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-ARCHS = ("resnet18", "resnet18-half", "alexnet", "ribeiro")
+ARCHS = ("resnet18", "resnet18-half", "resnet18-quarter", "alexnet", "ribeiro")
 #: Smallest input side each backbone's pooling chain accepts.
-MIN_INPUT_SIZE = {"resnet18": 32, "resnet18-half": 32, "alexnet": 63, "ribeiro": 32}
+MIN_INPUT_SIZE = {"resnet18": 32, "resnet18-half": 32, "resnet18-quarter": 32, "alexnet": 63, "ribeiro": 32}
 
 
 

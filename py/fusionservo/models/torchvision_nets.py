@@ -1,4 +1,4 @@
-"""ResNet-18 (seed 000 §2.2, Fig. 2), its half-width variant and AlexNet (seed 001 §3, Fig. 4) as early-fusion regressors.
+"""ResNet-18 (seed 000 §2.2, Fig. 2), its half- and quarter-width variants and AlexNet (seed 001 §3, Fig. 4) as early-fusion regressors.
 
 Both start from torchvision's definition with ``weights=None`` (nothing is downloaded). With a
 local torchvision-format state dict the RGB network is loaded first, then its first convolution
@@ -51,15 +51,13 @@ def _resnet18(dropout: float | None) -> nn.Module:
     return torchvision.models.resnet18(weights=None)
 
 
-class _HalfResNet18(torchvision.models.ResNet):
-    """ResNet-18's layout (BasicBlock × [2, 2, 2, 2], seed 000 Fig. 2) at half width: 32, 64, 128
-    and 256 channels, about a quarter of the operations — a trunk that trains and runs on 2 cores."""
+class _NarrowResNet18(torchvision.models.ResNet):
+    """ResNet-18's layout (BasicBlock × [2, 2, 2, 2], seed 000 Fig. 2) with the four stages
+    ``widths`` channels wide instead of 64–512: trunks that train and run on 2 cores."""
 
-    WIDTHS = (32, 64, 128, 256)
-
-    def __init__(self) -> None:
+    def __init__(self, widths: tuple[int, int, int, int]) -> None:
         nn.Module.__init__(self)  # torchvision's __init__ hard-codes the widths; the layers are its own
-        w = self.WIDTHS
+        w = widths
         self._norm_layer, self.dilation, self.groups, self.base_width, self.inplanes = nn.BatchNorm2d, 1, 1, 64, w[0]
         self.conv1 = nn.Conv2d(3, w[0], kernel_size=7, stride=2, padding=3, bias=False)
         self.bn1, self.relu, self.maxpool = nn.BatchNorm2d(w[0]), nn.ReLU(inplace=True), nn.MaxPool2d(3, 2, 1)
@@ -75,10 +73,16 @@ class _HalfResNet18(torchvision.models.ResNet):
                 nn.init.constant_(m.bias, 0)
 
 
-def _resnet18_half(dropout: float | None) -> nn.Module:
-    if dropout:
-        raise ValueError(f"resnet18-half has no dropout layer; got dropout={dropout}")
-    return _HalfResNet18()
+#: Stage widths of the narrow ResNet-18 trunks (ResNet-18 itself: 64, 128, 256, 512).
+NARROW_WIDTHS = {"resnet18-half": (32, 64, 128, 256), "resnet18-quarter": (16, 32, 64, 128)}
+
+
+def _narrow_resnet18(name: str) -> Callable[[float | None], nn.Module]:
+    def make(dropout: float | None) -> nn.Module:
+        if dropout:
+            raise ValueError(f"{name} has no dropout layer; got dropout={dropout}")
+        return _NarrowResNet18(NARROW_WIDTHS[name])
+    return make
 
 
 def _alexnet(dropout: float | None) -> nn.Module:
@@ -88,7 +92,7 @@ def _alexnet(dropout: float | None) -> nn.Module:
 SPECS = {
     "resnet18": _Spec(_resnet18, "conv1", "fc", _resnet_init),
     "alexnet": _Spec(_alexnet, "features.0", "classifier.6", _default_init),
-    "resnet18-half": _Spec(_resnet18_half, "conv1", "fc", _resnet_init),
+    **{name: _Spec(_narrow_resnet18(name), "conv1", "fc", _resnet_init) for name in NARROW_WIDTHS},
 }
 
 
@@ -102,8 +106,8 @@ def torchvision_backbone(name: str, in_channels: int, pretrained: str | os.PathL
     """
     spec = SPECS[name]
     net = spec.make(dropout)
-    if pretrained is not None and name == "resnet18-half":
-        raise ValueError("resnet18-half has no torchvision weights; it is trained from scratch")
+    if pretrained is not None and name in NARROW_WIDTHS:
+        raise ValueError(f"{name} has no torchvision weights; it is trained from scratch")
     if pretrained is not None:
         state = load_state_dict(pretrained)
         try:
