@@ -37,6 +37,22 @@ def test_pairs_are_the_renderer_views_with_label_law_labels(scene):
         np.testing.assert_allclose(y.numpy(), g.label_velocity(data.current[k], data.desired[k], 0.5), rtol=1e-5, atol=1e-7)
 
 
+def test_input_size_resizes_as_the_network_does(scene):
+    from fusionservo.models import build
+
+    full = FreshPairs(scene, PoseSampler(), 5, seed=4, epoch=0, lam=0.25, chunk=3)
+    small = FreshPairs(scene, PoseSampler(), 5, seed=4, epoch=0, lam=0.25, chunk=3, input_size=32)
+    net = build("ribeiro", 6, input_size=32).eval()
+    for k in (0, 3, 4):
+        assert small[k][0].shape == (6, 32, 32)
+        with torch.no_grad():
+            assert torch.equal(net(small[k][0][None]), net(full[k][0][None]))
+    same = FreshPairs(scene, PoseSampler(), 5, seed=4, epoch=0, lam=0.25, chunk=3, input_size=40)
+    assert torch.equal(same[2][0], full[2][0])
+    with pytest.raises(ValueError, match="input_size must be an integer"):
+        FreshPairs(scene, PoseSampler(), 4, 0, 0, 0.25, input_size=0)
+
+
 def test_zero_scale_gives_identical_views_and_zero_labels(scene):
     data = FreshPairs(scene, PoseSampler(), 4, seed=1, epoch=0, lam=0.25, scales=[0.0])
     np.testing.assert_allclose(data.labels, 0.0, atol=1e-7)

@@ -95,3 +95,11 @@ def test_fused_input_has_one_builder():
     x = stack_input(d, c, [np.full((1, 2, 3), 3, np.uint8)], [np.full((1, 2, 3), 4, np.uint8)])
     assert x.shape == (8, 2, 3)
     assert [int(x[k, 0, 0]) for k in range(8)] == [1, 1, 1, 2, 2, 2, 3, 4]
+    # A batch stacks as its items do.
+    rng = np.random.default_rng(0)
+    ds, cs, am, bm = (rng.integers(0, 256, shape, np.uint8) for shape in ((4, 2, 3, 3), (4, 2, 3, 3), (4, 2, 2, 3),
+                                                                           (4, 2, 2, 3)))
+    batch = stack_input(ds, cs, [am], [bm])
+    assert batch.shape == (4, 10, 2, 3)
+    for i in range(4):
+        np.testing.assert_array_equal(batch[i], stack_input(ds[i], cs[i], [am[i]], [bm[i]]))

@@ -14,7 +14,10 @@ loop, ``chunk`` pairs per call; maps are computed with the trained map specs, as
 visited in closed loop (DAgger, :mod:`fusionservo.learn.dagger`), labelled by the same law.
 Everything is a function of ``(seed, epoch)``: the same seed gives the same pairs. Read the pairs
 in order (a shuffled sampler would render a chunk per item): their order is random already; the
-next chunk is rendered in a background thread while the current one is used.
+next chunk is rendered in a background thread while the current one is used. ``input_size`` resizes
+the inputs there, exactly as :class:`~fusionservo.models.FusionNet` would (bilinear, corners not
+aligned): the training thread then batches a fifth of the bytes at 112 from 227 (the batching
+copy alone took ≈ 70 ms of a 235 ms step at 227).
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from torch.utils.data import Dataset as TorchDataset
 
 from .. import geometry as g
 from ..maps.stack import stack_input
+from ..models.fusion import resize_input
 from .sampler import PoseSampler
 from .scene import Scene
 
@@ -40,9 +44,12 @@ class FreshPairs(TorchDataset):
 
     def __init__(self, scene: Scene | Sequence[Scene], sampler: PoseSampler, n: int, seed: int, epoch: int, lam: float,
                  map_specs: Sequence[Mapping] = (), scales: Sequence[float] = DEFAULT_SCALES, chunk: int = 32,
-                 states: tuple[np.ndarray, np.ndarray] | None = None):
+                 states: tuple[np.ndarray, np.ndarray] | None = None, input_size: int | None = None):
         if n < 1 or chunk < 1:
             raise ValueError(f"n and chunk must be ≥ 1, got n={n}, chunk={chunk}")
+        if input_size is not None and (isinstance(input_size, bool) or not isinstance(input_size, (int, np.integer))
+                                       or input_size < 1):
+            raise ValueError(f"input_size must be an integer ≥ 1 or None, got {input_size!r}")
         scenes = [scene] if isinstance(scene, Scene) else list(scene)
         if not scenes or any(s.size != scenes[0].size for s in scenes):
             raise ValueError(f"scenes must be one or more scenes of one image size, got sizes {[s.size for s in scenes]}")
@@ -50,6 +57,7 @@ class FreshPairs(TorchDataset):
         if scales.ndim != 1 or len(scales) == 0 or not np.isfinite(scales).all() or (scales < 0).any():
             raise ValueError(f"scales must be a non-empty list of finite numbers ≥ 0, got {list(scales)}")
         self.scenes, self.map_specs, self.chunk = scenes, list(map_specs), int(chunk)
+        self.input_size = None if input_size is None else int(input_size)
         rng = np.random.default_rng([seed, epoch, 3])
         desired = g.pose_to_matrix(sampler.perturbations(n, rng))
         delta = sampler.perturbations(n, rng) * rng.choice(scales, n)[:, None]
@@ -99,9 +107,9 @@ class FreshPairs(TorchDataset):
                 rendered = scene.render(np.vstack([self.desired[sl][k], self.current[sl][k]]))
                 views[k], views[m + k] = rendered[: len(k)], rendered[len(k):]
         maps = self._maps(views)
-        x = np.stack([stack_input(views[i], views[m + i], [a[i] for a in maps], [a[m + i] for a in maps])
-                      for i in range(m)])
-        return torch.from_numpy(x).float().div_(255.0)  # one conversion per chunk, not per pair
+        x = torch.from_numpy(stack_input(views[:m], views[m:], [a[:m] for a in maps], [a[m:] for a in maps]))
+        x = x.float().div_(255.0)  # one conversion per chunk, not per pair
+        return x if self.input_size is None else resize_input(x, self.input_size)
 
     def _chunk(self, c: int) -> torch.Tensor:
         if self._cached is None or self._cached[0] != c:

@@ -507,7 +507,7 @@ def _train(cfg: dict, run: Path, state: dict | None, resume: bool, progress: boo
 
         def fresh(epoch: int) -> FreshPairs:
             return FreshPairs(scenes, base, per_epoch, cfg["seed"], epoch, lam, derived["map_specs"], scales,
-                              states=states)
+                              states=states, input_size=cfg["input_size"])
 
     t_train, n_seen = 0.0, 0
     for epoch in range(start, cfg["epochs"]):

@@ -17,12 +17,13 @@ IMAGE_CHANNELS = 6
 
 def stack_input(desired_rgb: np.ndarray | None, current_rgb: np.ndarray | None,
                 desired_maps: Sequence[np.ndarray] = (), current_maps: Sequence[np.ndarray] = ()) -> np.ndarray:
-    """The ``C×H×W`` uint8 fused input from H×W×3 images and C×H×W maps (images ``None``: maps alone)."""
+    """The ``C×H×W`` uint8 fused input from H×W×3 images and C×H×W maps (images ``None``: maps alone);
+    with a leading batch axis on all of them (``N×H×W×3``, ``N×C×H×W``), the ``N×C×H×W`` inputs."""
     if len(desired_maps) != len(current_maps):
         raise ValueError(f"need as many desired as current maps, got {len(desired_maps)} and {len(current_maps)}")
-    images = [] if desired_rgb is None else [np.asarray(desired_rgb).transpose(2, 0, 1),
-                                            np.asarray(current_rgb).transpose(2, 0, 1)]
-    return np.ascontiguousarray(np.concatenate([*images, *desired_maps, *current_maps], axis=0))
+    images = [] if desired_rgb is None else [np.moveaxis(np.asarray(desired_rgb), -1, -3),
+                                            np.moveaxis(np.asarray(current_rgb), -1, -3)]
+    return np.ascontiguousarray(np.concatenate([*images, *desired_maps, *current_maps], axis=-3))
 
 
 def channel_order(map_specs: Sequence[Mapping], use_images: bool = True) -> list[str]:

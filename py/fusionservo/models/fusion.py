@@ -20,6 +20,13 @@ from torch import nn
 from .inflation import first_conv
 
 
+def resize_input(x: torch.Tensor, size: int) -> torch.Tensor:
+    """``(B, C, H, W)`` inputs resized bilinearly to ``size × size`` (unchanged when they are)."""
+    if x.shape[-2] == size and x.shape[-1] == size:
+        return x
+    return F.interpolate(x, size=(size, size), mode="bilinear", align_corners=False)
+
+
 class FusionNet(nn.Module):
     """An early-fusion regressor ``(B, C, H, W) float32 in [0, 1] → (B, 6)`` camera twists."""
 
@@ -52,8 +59,7 @@ class FusionNet(nn.Module):
 
     def standardized(self, x: torch.Tensor) -> torch.Tensor:
         """The backbone's raw output: the twist in label-standardized units."""
-        if x.shape[-2] != self.input_size or x.shape[-1] != self.input_size:
-            x = F.interpolate(x, size=(self.input_size, self.input_size), mode="bilinear", align_corners=False)
+        x = resize_input(x, self.input_size)
         x = (x - self.input_mean.view(1, -1, 1, 1)) / self.input_std.view(1, -1, 1, 1)
         return self.backbone(x)
 
