@@ -56,6 +56,20 @@ def test_fine_tuning_starts_from_the_init_run(base, tmp_path):
         train({**base, "out": tmp_path / "both", "init_run": str(src), "stage1_run": str(src)})
 
 
+def test_rollouts_in_several_processes_visit_the_same_states(base, tmp_path):
+    from fusionservo.data.dataset import load
+    from fusionservo.learn.dagger import collect_states
+    from fusionservo.learn.export import export
+
+    policy = export(train({**base, "out": tmp_path / "src"}), "onnx")
+    scene = load(base["data"]).scene()
+    one = collect_states(policy, scene, starts=3, steps=8, every=3, progress=False)
+    two = collect_states(policy, scene, starts=3, steps=8, every=3, progress=False, workers=2)
+    assert 3 <= len(one[1]) <= 3 * 3 and one[1].shape[1:] == (4, 4)
+    np.testing.assert_array_equal(one[0], two[0])
+    np.testing.assert_array_equal(one[1], two[1])
+
+
 def test_one_round_end_to_end(base, tmp_path, capsys):
     src = train({**base, "out": tmp_path / "src"})
     assert main(["dagger", "--run", str(src), "--out", str(tmp_path / "d1"), "--starts", "2", "--steps", "6",
@@ -76,4 +90,5 @@ def test_one_round_end_to_end(base, tmp_path, capsys):
         assert len(second["current"]) > n1  # round 2 keeps round 1's states and adds its own
         np.testing.assert_array_equal(second["current"][:n1], first["current"])
     assert main(["dagger", "--run", str(src), "--out", str(tmp_path / "d3"), "--starts", "0"]) == 2
+    assert main(["dagger", "--run", str(src), "--out", str(tmp_path / "d3"), "--workers", "0"]) == 2
     assert main(["dagger", "--run", str(src), "--out", str(tmp_path / "d3"), "--pairs", "0"]) == 2

@@ -117,6 +117,10 @@ def test_policy_refuses_mismatched_inputs(runs, tmp_path):
         policy(img, img, {"surf": m})
     plain = load_policy(export(runs["none"], "onnx"))
     assert plain(img, img).shape == (6,)
+    # One network thread (rollout processes) gives the same twist.
+    np.testing.assert_allclose(load_policy(plain.path, threads=1)(img, img), plain(img, img), atol=1e-6)
+    with pytest.raises(ValueError, match="threads must be an integer ≥ 1"):
+        load_policy(plain.path, threads=0)
     with pytest.raises(ValueError, match="trained with maps none; unexpected"):
         plain(img, img, {"surf": (m, m)})
     lonely = tmp_path / "lonely.onnx"

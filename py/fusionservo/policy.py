@@ -69,8 +69,10 @@ def _check_sidecar(spec: object, side: Path) -> dict:
 class Policy:
     """A loaded exported network with the spec it was trained with; call it on one image pair."""
 
-    def __init__(self, path: str | os.PathLike):
+    def __init__(self, path: str | os.PathLike, threads: int | None = None):
         path = Path(path)
+        if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+            raise ValueError(f"threads must be an integer ≥ 1 or None, got {threads!r}")
         if not path.is_file():
             raise FileNotFoundError(f"policy file not found: {path}")
         if path.suffix not in (".onnx", ".pt"):
@@ -87,7 +89,7 @@ class Policy:
         self.image_size = tuple(spec["image_size"])
         self.map_specs = list(spec["map_specs"])
         self.maps = [record_name(m) for m in self.map_specs]
-        self._run = self._onnx() if path.suffix == ".onnx" else self._torchscript()
+        self._run = self._onnx(threads) if path.suffix == ".onnx" else self._torchscript(threads)
         self._probe()
 
     def _probe(self) -> None:
@@ -102,20 +104,26 @@ class Policy:
         if y.shape != (1, 6):
             raise ValueError(f"{self.path} returns shape {y.shape} for one input; a policy returns (1, 6) twists")
 
-    def _onnx(self):
+    def _onnx(self, threads: int | None):
         import onnxruntime as ort
 
+        options = ort.SessionOptions()
+        if threads is not None:
+            options.intra_op_num_threads = threads
         try:
-            session = ort.InferenceSession(str(self.path), providers=["CPUExecutionProvider"])
+            session = ort.InferenceSession(str(self.path), options, providers=["CPUExecutionProvider"])
         except Exception as e:  # onnxruntime raises its own types for unreadable models
             raise ValueError(f"{self.path} is not a loadable ONNX model: {str(e).splitlines()[0][:200]}") from None
         name = session.get_inputs()[0].name
         return lambda x: session.run(None, {name: x})[0]
 
-    def _torchscript(self):
+    def _torchscript(self, threads: int | None):
         import warnings
 
         import torch
+
+        if threads is not None:
+            torch.set_num_threads(threads)  # torch has one intra-op pool per process
 
         try:
             with warnings.catch_warnings():
@@ -202,6 +210,7 @@ class Policy:
         return (np.asarray(both[0], np.float64) - np.asarray(both[1], np.float64)) / 2
 
 
-def load_policy(path: str | os.PathLike) -> Policy:
-    """Loads an exported ``.onnx`` or ``.pt`` policy and its sidecar (see the module docstring)."""
-    return Policy(path)
+def load_policy(path: str | os.PathLike, threads: int | None = None) -> Policy:
+    """Loads an exported ``.onnx`` or ``.pt`` policy and its sidecar (see the module docstring);
+    ``threads``: the network's intra-op threads (``None``: the runtime's default, one per core)."""
+    return Policy(path, threads)

@@ -60,7 +60,8 @@ def _dagger(args: argparse.Namespace) -> int:
     from ..learn.dagger import dagger
 
     run = dagger(args.run, args.out, starts=args.starts, steps=args.steps, every=args.every, epochs=args.epochs,
-                 lr=args.lr, seed=args.seed, scenario=args.scenario, pairs=args.pairs, progress=not args.quiet)
+                 lr=args.lr, seed=args.seed, scenario=args.scenario, pairs=args.pairs, progress=not args.quiet,
+                 workers=args.workers)
     print(json.dumps(json.loads((run / "summary.json").read_text()), indent=2))
     return 0
 
@@ -158,6 +159,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     dg.add_argument("--lr", type=float, default=1e-4, help="constant fine-tuning learning rate (default 1e-4)")
     dg.add_argument("--pairs", type=int, help="fresh pairs per fine-tuning epoch, besides the states (default: the run's)")
     dg.add_argument("--seed", type=int, default=1, help="seed of the fresh pairs mixed in (default 1)")
+    dg.add_argument("--workers", type=int, help="rollout processes (default: one per core)")
     dg.add_argument("--quiet", action="store_true", help="no progress bars")
     dg.set_defaults(func=_dagger)
 

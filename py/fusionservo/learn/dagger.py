@@ -12,7 +12,9 @@ records ``init_run`` and ``fresh_states``, so it resumes, evaluates and exports 
 from __future__ import annotations
 
 import io
+import multiprocessing
 import os
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -25,27 +27,52 @@ from .run_folder import RunError, read_run
 ROLLOUT_SEED = 2000
 
 
+def _rollout(policy, scene, poses: np.ndarray, steps: int, every: int, lam: float, antisymmetric: bool,
+             threads: int | None) -> np.ndarray:
+    """Every ``every``-th camera pose of the closed-loop episodes from ``poses``, concatenated."""
+    from ..loop.servo import LoopSettings, PolicyController, iter_episodes
+    from ..policy import load_policy
+
+    controller = PolicyController(load_policy(policy, threads), "policy", antisymmetric=antisymmetric)
+    episodes = iter_episodes(scene, controller, poses, None, lam, LoopSettings(max_steps=steps), None, "dagger")
+    # Step 0 is the start, drawn from the sampler already.
+    return np.concatenate([r.poses[1::every] for r in episodes])
+
+
 def collect_states(policy, scene, starts: int = 60, steps: int = 500, seed: int = ROLLOUT_SEED, every: int = 10,
                    spread: str = "dataset", lam: float = 0.25, antisymmetric: bool = True,
-                   progress: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                   progress: bool = True, workers: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """``(desired, current)`` ``(N, 4, 4)`` world poses: every ``every``-th camera pose of the policy's
     closed-loop episodes from ``starts`` start poses (``spread`` as ``fusionservo servo``'s scenarios),
-    the goal (the scene's reference pose) as desired."""
+    the goal (the scene's reference pose) as desired. ``workers`` > 1 splits the episodes over that
+    many processes of one network thread each (a batch-1 network uses a second core poorly); the
+    states are the same, in the same order."""
     from tqdm import tqdm
 
     from .. import geometry as g
-    from ..loop.servo import LoopSettings, PolicyController, iter_episodes, start_poses
-    from ..policy import load_policy
+    from ..loop.servo import start_poses
 
-    for name, v, low in (("starts", starts, 1), ("steps", steps, 1), ("every", every, 1)):
+    for name, v, low in (("starts", starts, 1), ("steps", steps, 1), ("every", every, 1), ("workers", workers, 1)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
             raise ValueError(f"{name} must be an integer ≥ {low}, got {v!r}")
-    controller = PolicyController(load_policy(policy), "policy", antisymmetric=antisymmetric)
     poses = g.pose_to_matrix(start_poses(scene, starts, seed, spread))
-    visited = []
-    episodes = iter_episodes(scene, controller, poses, None, lam, LoopSettings(max_steps=steps), None, "dagger")
-    for r in tqdm(episodes, total=starts, desc="rollouts", unit="episode", disable=not progress):
-        visited.append(r.poses[1::every])  # step 0 is the start, drawn from the sampler already
+    # Small groups, so that the bar moves and the two processes finish together.
+    groups = np.array_split(poses, min(starts, 4 * workers) if workers > 1 else starts)
+    args = (steps, every, lam, antisymmetric, 1 if workers > 1 else None)
+    bar = tqdm(total=starts, desc="rollouts", unit="episode", disable=not progress)
+    if workers == 1:
+        visited = []
+        for group in groups:
+            visited.append(_rollout(policy, scene, group, *args))
+            bar.update(len(group))
+    else:
+        # Spawned: Rust's thread pool and onnxruntime do not survive a fork.
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = [pool.submit(_rollout, str(policy), scene, group, *args) for group in groups]
+            for group, future in zip(groups, futures):
+                future.add_done_callback(lambda _f, n=len(group): bar.update(n))
+            visited = [f.result() for f in futures]
+    bar.close()
     current = np.concatenate(visited)
     desired = np.broadcast_to(g.pose_to_matrix(scene.reference_pose), current.shape).copy()
     return desired, current
@@ -53,12 +80,13 @@ def collect_states(policy, scene, starts: int = 60, steps: int = 500, seed: int 
 
 def dagger(run: str | os.PathLike, out: str | os.PathLike, starts: int = 60, steps: int = 500, every: int = 10,
            epochs: int = 3, lr: float = 1e-4, seed: int = 1, scenario: str = "sampled", pairs: int | None = None,
-           progress: bool = True) -> Path:
+           progress: bool = True, workers: int | None = None) -> Path:
     """One DAgger round on the servo policy of ``run``: rollouts of its best network (exported
     to ONNX) from ``scenario``'s start poses (``sampled``, ``wide``, ``large``), their states added
     to those of earlier rounds (when ``run`` is itself a DAgger round), then a fine-tuning run in
     ``out`` (``epochs`` at constant ``lr``, ``pairs`` fresh pairs per epoch — default the source
-    run's — drawn with ``seed``, every visited state besides). Returns the new run."""
+    run's — drawn with ``seed``, every visited state besides). ``workers``: rollout processes
+    (:func:`collect_states`; ``None``: one per core). Returns the new run."""
     from ..loop.servo import STARTS
     from .export import export
     from .train import train
@@ -79,7 +107,7 @@ def dagger(run: str | os.PathLike, out: str | os.PathLike, starts: int = 60, ste
     states = run / "dagger" / f"states_{model}_seed{ROLLOUT_SEED}_n{starts}_t{steps}_every{every}_{scenario}.npz"
     if not states.is_file():
         desired, current = collect_states(policy, scene, starts, steps, ROLLOUT_SEED, every, STARTS[scenario],
-                                          progress=progress)
+                                          progress=progress, workers=(os.cpu_count() or 1) if workers is None else workers)
         if cfg.get("fresh_states"):
             # DAgger aggregates: the states of every earlier round stay in the training set.
             with np.load(cfg["fresh_states"]) as f:
