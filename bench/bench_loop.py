@@ -10,7 +10,7 @@ logging off, on with every image, and on with every 10th image. Target ≥ 1000 
 (3) The full loop with the ONNX SURF policy (render, SURF maps of the current image, network,
 kinematics). Target ≥ 60 Hz. Stage times are measured separately in the same run. Both also for
 the ``cpu`` preset's network, which resizes its input to 112×112 inside the model, and for the
-``servo`` preset's (``resnet18-half`` at 112×112), and the no-fusion one issue 11 deploys,
+``servo`` preset's (``resnet18-quarter`` at 96×96), and the no-fusion one issue 11 deploys,
 run antisymmetric (both image orders, one batch of two).
 (4) The same cpu-preset policy in the headless binary ``fusionservo-loop`` (release build, embedded
 Python): steps/s from two runs of N and 1 steps, so interpreter start and model load cancel.
@@ -125,8 +125,8 @@ def main() -> None:
         # The cpu preset's networks resize their input to 112×112 inside the model.
         latency["onnxruntime, cpu preset (112 inside)"] = median_ms(lambda: cpu_policy._run(x.numpy()), args.repeat)
         loop["ONNX SURF policy, cpu preset"] = steps_per_s(scene, PolicyController(cpu_policy, "surf-onnx-112"), max(20, args.steps // 4))
-        # The servo preset: resnet18-half, also 112×112 inside.
-        latency["onnxruntime, servo preset (resnet18-half, 112)"] = median_ms(lambda: servo_policy._run(x.numpy()), args.repeat)
+        # The servo preset: resnet18-quarter, 96×96 inside.
+        latency["onnxruntime, servo preset (resnet18-quarter, 96)"] = median_ms(lambda: servo_policy._run(x.numpy()), args.repeat)
         loop["ONNX SURF policy, servo preset"] = steps_per_s(scene, PolicyController(servo_policy, "surf-onnx-servo"),
                                                              max(20, args.steps // 4))
         # What issue 11 deploys: the no-fusion servo-preset policy on both image orders, one batch of two.

@@ -1,10 +1,12 @@
-"""Training throughput on this machine: fp32 NCHW against bf16 autocast + channels-last, and the
-on-the-fly pair renderer against the training step it feeds.
+"""Training throughput on this machine: fp32 NCHW against bf16 autocast + channels-last, the
+narrow trunks against ResNet-18, and the on-the-fly pair renderer against the training step it feeds.
 
 Prints samples/s of a ResNet-18 training step (8 input channels = SURF fusion, batch 32, Adam)
-at each input size, for fp32 NCHW (the ``cpu`` preset) and bf16 channels-last (the ``servo``
-preset), their ratio, and the rate at which :class:`~fusionservo.data.fresh_pairs.FreshPairs`
-renders and fuses pairs (SURF maps included). Reference and candidate run in the same process.
+at each input size, for fp32 NCHW and bf16 channels-last, their ratio; the fp32 rate of
+``resnet18-half`` at 112 and ``resnet18-quarter`` at 96 (the ``servo`` preset's trunk) against
+ResNet-18 at 112; and the rate at which :class:`~fusionservo.data.fresh_pairs.FreshPairs`
+renders and fuses pairs (without maps, and with SURF maps), resized to 96 for the network.
+Reference and candidate run in the same process.
 
     python bench/bench_train.py [--sizes 112,96] [--steps 12]
 """
@@ -23,9 +25,9 @@ from fusionservo.data.scene import Scene
 from fusionservo.models import build
 
 
-def step_rate(size: int, bf16: bool, steps: int, batch: int = 32) -> float:
+def step_rate(size: int, bf16: bool, steps: int, batch: int = 32, arch: str = "resnet18") -> float:
     torch.manual_seed(0)
-    net = build("resnet18", 8, input_size=size)
+    net = build(arch, 8, input_size=size)
     x = torch.rand(batch, 8, 227, 227)
     y = torch.randn(batch, 6)
     if bf16:
@@ -55,16 +57,21 @@ def main() -> None:
         fp32, bf16 = step_rate(size, False, args.steps), step_rate(size, True, args.steps)
         print(f"ResNet-18 8 ch, input {size}: fp32 NCHW {fp32:.1f} samples/s, bf16 channels-last {bf16:.1f} "
               f"samples/s: {bf16 / fp32:.2f}×")
+    reference = step_rate(112, False, args.steps)
+    for arch, size in (("resnet18-half", 112), ("resnet18-quarter", 96)):
+        rate = step_rate(size, False, args.steps, arch=arch)
+        print(f"{arch} 8 ch, input {size}, fp32: {rate:.1f} samples/s against ResNet-18 at 112 {reference:.1f}: "
+              f"{rate / reference:.2f}×")
     scene = Scene.load("builtin:coffee", 227)
     from fusionservo.maps import MapSpec
 
-    spec = {**MapSpec("surf").canonical().to_dict(), "name": "surf", "channels": 1}
-    data = FreshPairs(scene, PoseSampler(), 256, seed=0, epoch=0, lam=0.25, map_specs=[spec])
-    t0 = time.perf_counter()
-    for k in range(len(data)):
-        data[k]
-    rate = len(data) / (time.perf_counter() - t0)
-    print(f"FreshPairs, 227×227 with SURF maps: {rate:.0f} pairs/s")
+    surf = {**MapSpec("surf").canonical().to_dict(), "name": "surf", "channels": 1}
+    for name, specs in (("no maps", []), ("SURF maps", [surf])):
+        data = FreshPairs(scene, PoseSampler(), 256, seed=0, epoch=0, lam=0.25, map_specs=specs, input_size=96)
+        t0 = time.perf_counter()
+        for k in range(len(data)):
+            data[k]
+        print(f"FreshPairs, 227×227 resized to 96, {name}: {len(data) / (time.perf_counter() - t0):.0f} pairs/s")
 
 
 if __name__ == "__main__":

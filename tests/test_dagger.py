@@ -68,6 +68,9 @@ def test_rollouts_in_several_processes_visit_the_same_states(base, tmp_path):
     assert 3 <= len(one[1]) <= 3 * 3 and one[1].shape[1:] == (4, 4)
     np.testing.assert_array_equal(one[0], two[0])
     np.testing.assert_array_equal(one[1], two[1])
+    # Several scenes: start k on scene k mod 2 (here twice the same scene: the same states, regrouped).
+    both = collect_states(policy, [scene, scene], starts=3, steps=8, every=3, progress=False)
+    assert sorted(map(tuple, both[1].reshape(len(both[1]), -1))) == sorted(map(tuple, one[1].reshape(len(one[1]), -1)))
 
 
 def test_one_round_end_to_end(base, tmp_path, capsys):

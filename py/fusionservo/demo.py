@@ -5,7 +5,7 @@
 2. ``generate``: 600 views of the scene (default ``builtin:coffee``) at 227×227 (seed 000 §3);
 3. ``maps``: SURF point maps of every image;
 4. ``train``: the no-fusion and the SURF-fusion policy, the ``servo`` preset (fresh pose pairs
-   rendered on the fly, ``resnet18-half``) cut to the budget's ``train`` keys, then one DAgger
+   rendered on the fly, ``resnet18-quarter``) cut to the budget's ``train`` keys, then one DAgger
    round each (:mod:`fusionservo.learn.dagger`, the budget's ``dagger`` keys);
 5. ``evaluate``: the offline per-channel MSE tables (seed 000 Table 2 units) on test pairs;
 6. ``export``: both networks to ONNX;

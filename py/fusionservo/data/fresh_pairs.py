@@ -39,6 +39,17 @@ from .scene import Scene
 DEFAULT_SCALES = (0.0, 0.1, 0.3, 1.0, 1.0, 2.0, 3.0)
 
 
+def scenes_like(scene: Scene, photographs: Sequence[str] | None) -> list[Scene]:
+    """``[scene]``, or each photograph (``builtin:NAME`` or a file) on ``scene``'s camera, plane and
+    reference pose: the scenes of a run's ``fresh_scenes``."""
+    from .scene import fit_to_size, load_image
+
+    if photographs is None:
+        return [scene]
+    return [Scene.from_image(spec, fit_to_size(load_image(spec), *scene.size), scene.K, scene.reference_pose,
+                             (scene.plane_normal, scene.plane_distance), scene.kmeans) for spec in photographs]
+
+
 class FreshPairs(TorchDataset):
     """``n`` freshly rendered ``(C×H×W float32 input, (6,) float32 label)`` pairs of one epoch."""
 

@@ -59,7 +59,7 @@ PRESETS: dict[str, dict] = {
                       "weight_decay": 1e-4, "patience": None},
     "cpu": {"input_size": 112, "train_pairs_per_epoch": 2000, "val_pairs": 400, "eval_pairs": 2000, "epochs": 10,
             "batch_size": 32, "lr": 1e-3, "lr_drop_period": 7, "workers": 0},
-    "servo": {"arch": "resnet18-half", "input_size": 112, "train_source": "fresh", "train_pairs_per_epoch": 6400,
+    "servo": {"arch": "resnet18-quarter", "input_size": 96, "train_source": "fresh", "train_pairs_per_epoch": 6400,
               "val_pairs": 400, "eval_pairs": 2000, "epochs": 10, "batch_size": 32, "lr": 1e-3, "lr_drop_period": 8,
               "workers": 0},
 }
@@ -78,8 +78,8 @@ PRESET_NOTES = {
             "learning rate 1e-3 dropped ×0.1 after 7 epochs (paper: 1e-4, ×0.1 every 30)",
             "0 data-loader workers; evaluation on the first 2000 test pairs"],
     "servo": ["for closed-loop servoing on a 2-core CPU, ≤ 20 minutes (issue 11)",
-              "resnet18-half: ResNet-18's layout at half width, from scratch (paper: ResNet-18)",
-              "input resized to 112×112 inside the network (paper: 227)",
+              "resnet18-quarter: ResNet-18's layout at quarter width, from scratch (paper: ResNet-18)",
+              "input resized to 96×96 inside the network (paper: 227)",
               "6400 fresh pose pairs rendered every epoch (data.fresh_pairs: current = desired·T(s·δ), s from "
               "DEFAULT_SCALES incl. 0) instead of the stored pairs; validation on the first 400 stored validation pairs",
               "10 epochs (paper: 100)", "mini-batch 32 (paper: 256 per device)",

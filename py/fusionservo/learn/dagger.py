@@ -15,13 +15,12 @@ import io
 import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 import numpy as np
 
 from .._io import sha256_file, write_bytes_atomic
-from ..data.dataset import load as load_dataset
-from .run_folder import RunError, read_run
 
 #: Start poses of the rollouts: a seed the closed-loop evaluation (seed 1000) never draws.
 ROLLOUT_SEED = 2000
@@ -29,7 +28,8 @@ ROLLOUT_SEED = 2000
 
 def _rollout(policy, scene, poses: np.ndarray, steps: int, every: int, lam: float, antisymmetric: bool,
              threads: int | None) -> np.ndarray:
-    """Every ``every``-th camera pose of the closed-loop episodes from ``poses``, concatenated."""
+    """Every ``every``-th camera pose of the closed-loop episodes from ``poses``, concatenated (imports
+    no torch: a rollout process starts in a second, not in torch's 4–11 s)."""
     from ..loop.servo import LoopSettings, PolicyController, iter_episodes
     from ..policy import load_policy
 
@@ -44,9 +44,10 @@ def collect_states(policy, scene, starts: int = 60, steps: int = 500, seed: int 
                    progress: bool = True, workers: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """``(desired, current)`` ``(N, 4, 4)`` world poses: every ``every``-th camera pose of the policy's
     closed-loop episodes from ``starts`` start poses (``spread`` as ``fusionservo servo``'s scenarios),
-    the goal (the scene's reference pose) as desired. ``workers`` > 1 splits the episodes over that
-    many processes of one network thread each (a batch-1 network uses a second core poorly); the
-    states are the same, in the same order."""
+    the goal (the scene's reference pose) as desired. ``scene``: one scene, or several on one camera
+    and reference pose (a multi-photograph run's): start ``k`` is rolled out on scene ``k mod S``.
+    ``workers`` > 1 splits the episodes over that many processes of one network thread each (a
+    batch-1 network uses a second core poorly); the states are the same, in the same order."""
     from tqdm import tqdm
 
     from .. import geometry as g
@@ -55,26 +56,42 @@ def collect_states(policy, scene, starts: int = 60, steps: int = 500, seed: int 
     for name, v, low in (("starts", starts, 1), ("steps", steps, 1), ("every", every, 1), ("workers", workers, 1)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
             raise ValueError(f"{name} must be an integer ≥ {low}, got {v!r}")
-    poses = g.pose_to_matrix(start_poses(scene, starts, seed, spread))
-    # Small groups, so that the bar moves and the two processes finish together.
-    groups = np.array_split(poses, min(starts, 4 * workers) if workers > 1 else starts)
+    scenes = [scene] if not isinstance(scene, (list, tuple)) else list(scene)
+    poses = g.pose_to_matrix(start_poses(scenes[0], starts, seed, spread))
+    # Small groups of one scene each, so that the bar moves and the processes finish together.
+    per_scene = min(starts, 4 * workers if workers > 1 else starts)
+    tasks = [(scenes[s], group) for s in range(len(scenes))
+             for group in np.array_split(poses[s::len(scenes)], max(1, per_scene // len(scenes))) if len(group)]
     args = (steps, every, lam, antisymmetric, 1 if workers > 1 else None)
     bar = tqdm(total=starts, desc="rollouts", unit="episode", disable=not progress)
     if workers == 1:
         visited = []
-        for group in groups:
-            visited.append(_rollout(policy, scene, group, *args))
+        for on, group in tasks:
+            visited.append(_rollout(policy, on, group, *args))
             bar.update(len(group))
     else:
         # Spawned: Rust's thread pool and onnxruntime do not survive a fork.
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = [pool.submit(_rollout, str(policy), scene, group, *args) for group in groups]
-            for group, future in zip(groups, futures):
-                future.add_done_callback(lambda _f, n=len(group): bar.update(n))
+        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+        try:
+            futures = [pool.submit(_rollout, str(policy), on, group, *args) for on, group in tasks]
+            for (_, group), future in zip(tasks, futures):
+                n = len(group)
+                future.add_done_callback(lambda _f, n=n: bar.update(n))
             visited = [f.result() for f in futures]
+        except BrokenProcessPool as e:
+            raise RuntimeError("a rollout process died before it returned: a script that calls this with "
+                               "workers > 1 must start under `if __name__ == \"__main__\":` (processes are "
+                               "spawned and import the script), or pass workers=1") from e
+        except BaseException:
+            # An interrupt stops the other episodes instead of waiting for them (no public call does).
+            for process in list(pool._processes.values()):
+                process.terminate()
+            raise
+        finally:
+            pool.shutdown(cancel_futures=True)
     bar.close()
     current = np.concatenate(visited)
-    desired = np.broadcast_to(g.pose_to_matrix(scene.reference_pose), current.shape).copy()
+    desired = np.broadcast_to(g.pose_to_matrix(scenes[0].reference_pose), current.shape).copy()
     return desired, current
 
 
@@ -87,8 +104,11 @@ def dagger(run: str | os.PathLike, out: str | os.PathLike, starts: int = 60, ste
     ``out`` (``epochs`` at constant ``lr``, ``pairs`` fresh pairs per epoch — default the source
     run's — drawn with ``seed``, every visited state besides). ``workers``: rollout processes
     (:func:`collect_states`; ``None``: one per core). Returns the new run."""
+    from ..data.dataset import load as load_dataset
+    from ..data.fresh_pairs import scenes_like
     from ..loop.servo import STARTS
     from .export import export
+    from .run_folder import RunError, read_run
     from .train import train
 
     if pairs is not None and (isinstance(pairs, bool) or not isinstance(pairs, (int, np.integer)) or pairs < 1):
@@ -101,7 +121,8 @@ def dagger(run: str | os.PathLike, out: str | os.PathLike, starts: int = 60, ste
     if cfg["train_source"] != "fresh":
         raise RunError(f"{run} was trained on stored pairs; DAgger adds its states to fresh pairs (the servo preset)")
     policy = export(run, "onnx")  # the run's best network now, not an export older than a resumed training
-    scene = load_dataset(cfg["data"]).scene()
+    # A multi-photograph run rolls out on each of its photographs in turn.
+    scene = scenes_like(load_dataset(cfg["data"]).scene(), cfg.get("fresh_scenes"))
     # Keyed by the policy's digest: states rolled out by another network are never reused.
     model = sha256_file(policy)[:12]
     states = run / "dagger" / f"states_{model}_seed{ROLLOUT_SEED}_n{starts}_t{steps}_every{every}_{scenario}.npz"

@@ -20,10 +20,11 @@ Presets:
   all; validation on the first 400 validation pairs; 10 epochs; mini-batch 32; learning rate 1e-3
   (the network starts from scratch, nothing is downloaded), dropped ×0.1 after 7 epochs; 0 loader
   workers; evaluation later uses the first 2,000 test pairs. Same optimizer, L2, patience, loss.
-- ``servo`` — for closed-loop servoing, ≤ 20 minutes on 2 cores (issue 11): as ``cpu`` but with
-  ``resnet18-half`` (ResNet-18's layout at half width) and training pairs rendered afresh every
-  epoch around the dataset's scene (:mod:`fusionservo.data.fresh_pairs`, ``train_source="fresh"``:
-  zero, fine and wide displacements), 6,400 per epoch for 10 epochs, learning rate dropped after 8.
+- ``servo`` — for closed-loop servoing on 2 cores (issue 11; with three DAgger rounds,
+  :mod:`fusionservo.learn.dagger`, ≤ 20 minutes in all): as ``cpu`` but with ``resnet18-quarter``
+  (ResNet-18's layout at quarter width) at 96×96 and training pairs rendered afresh every epoch
+  around the dataset's scene (:mod:`fusionservo.data.fresh_pairs`, ``train_source="fresh"``: zero,
+  fine and wide displacements), 6,400 per epoch for 10 epochs, learning rate dropped after 8.
   ``config.json`` lists every difference from ``paper`` (``preset_notes``).
 
 Common to all presets (recorded in ``RUN/config.json``): the labels are standardized with the
@@ -487,16 +488,11 @@ def _train(cfg: dict, run: Path, state: dict | None, resume: bool, progress: boo
 
     fresh = None
     if cfg["train_source"] == "fresh":
-        from ..data.fresh_pairs import DEFAULT_SCALES, FreshPairs
+        from ..data.fresh_pairs import DEFAULT_SCALES, FreshPairs, scenes_like
         from ..data.sampler import PoseSampler
 
-        from ..data.scene import Scene, fit_to_size, load_image
-
-        scene, base = ds.scene(), PoseSampler.from_dict(ds.meta["sampler"])
-        # Other photographs on the dataset's camera, plane and reference pose.
-        scenes = [scene] if cfg["fresh_scenes"] is None else [
-            Scene.from_image(spec, fit_to_size(load_image(spec), *scene.size), scene.K, scene.reference_pose,
-                             (scene.plane_normal, scene.plane_distance), scene.kmeans) for spec in cfg["fresh_scenes"]]
+        base = PoseSampler.from_dict(ds.meta["sampler"])
+        scenes = scenes_like(ds.scene(), cfg["fresh_scenes"])
         lam = ds.lam if cfg["lam"] is None else cfg["lam"]
         scales = DEFAULT_SCALES if cfg["fresh_scales"] is None else cfg["fresh_scales"]
 
