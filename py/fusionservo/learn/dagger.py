@@ -58,10 +58,10 @@ def collect_states(policy, scene, starts: int = 60, steps: int = 500, seed: int 
             raise ValueError(f"{name} must be an integer ≥ {low}, got {v!r}")
     scenes = [scene] if not isinstance(scene, (list, tuple)) else list(scene)
     poses = g.pose_to_matrix(start_poses(scenes[0], starts, seed, spread))
-    # Small groups of one scene each, so that the bar moves and the processes finish together.
-    per_scene = min(starts, 4 * workers if workers > 1 else starts)
+    # Groups of one scene each, small so that the bar moves and the processes finish together.
+    n_groups = max(1, (starts if workers == 1 else min(starts, 4 * workers)) // len(scenes))
     tasks = [(scenes[s], group) for s in range(len(scenes))
-             for group in np.array_split(poses[s::len(scenes)], max(1, per_scene // len(scenes))) if len(group)]
+             for group in np.array_split(poses[s::len(scenes)], n_groups) if len(group)]
     args = (steps, every, lam, antisymmetric, 1 if workers > 1 else None)
     bar = tqdm(total=starts, desc="rollouts", unit="episode", disable=not progress)
     if workers == 1:
