@@ -4,11 +4,11 @@ narrow trunks against ResNet-18, and the on-the-fly pair renderer against the tr
 Prints samples/s of a ResNet-18 training step (8 input channels = SURF fusion, batch 32, Adam)
 at each input size, for fp32 NCHW and bf16 channels-last, their ratio; the fp32 rate of
 ``resnet18-half`` at 112 and ``resnet18-quarter`` at 96 (the ``servo`` preset's trunk) against
-ResNet-18 at 112; and the rate at which :class:`~fusionservo.data.fresh_pairs.FreshPairs`
+ResNet-18 at 112 (``--channels`` input channels, default 8); and the rate at which :class:`~fusionservo.data.fresh_pairs.FreshPairs`
 renders and fuses pairs (without maps, and with SURF maps), resized to 96 for the network.
 Reference and candidate run in the same process.
 
-    python bench/bench_train.py [--sizes 112,96] [--steps 12]
+    python bench/bench_train.py [--sizes 112,96] [--steps 12] [--channels 8]
 """
 
 from __future__ import annotations
@@ -25,10 +25,10 @@ from fusionservo.data.scene import Scene
 from fusionservo.models import build
 
 
-def step_rate(size: int, bf16: bool, steps: int, batch: int = 32, arch: str = "resnet18") -> float:
+def step_rate(size: int, bf16: bool, steps: int, batch: int = 32, arch: str = "resnet18", channels: int = 8) -> float:
     torch.manual_seed(0)
-    net = build(arch, 8, input_size=size)
-    x = torch.rand(batch, 8, 227, 227)
+    net = build(arch, channels, input_size=size)
+    x = torch.rand(batch, channels, 227, 227)
     y = torch.randn(batch, 6)
     if bf16:
         net, x = net.to(memory_format=torch.channels_last), x.contiguous(memory_format=torch.channels_last)
@@ -51,17 +51,18 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="112,96")
     ap.add_argument("--steps", type=int, default=12)
+    ap.add_argument("--channels", type=int, default=8, help="input channels of the trunk comparison (6: no fusion)")
     args = ap.parse_args()
     torch.set_num_threads(torch.get_num_threads())
     for size in (int(s) for s in args.sizes.split(",")):
         fp32, bf16 = step_rate(size, False, args.steps), step_rate(size, True, args.steps)
         print(f"ResNet-18 8 ch, input {size}: fp32 NCHW {fp32:.1f} samples/s, bf16 channels-last {bf16:.1f} "
               f"samples/s: {bf16 / fp32:.2f}×")
-    reference = step_rate(112, False, args.steps)
+    reference = step_rate(112, False, args.steps, channels=args.channels)
     for arch, size in (("resnet18-half", 112), ("resnet18-quarter", 96)):
-        rate = step_rate(size, False, args.steps, arch=arch)
-        print(f"{arch} 8 ch, input {size}, fp32: {rate:.1f} samples/s against ResNet-18 at 112 {reference:.1f}: "
-              f"{rate / reference:.2f}×")
+        rate = step_rate(size, False, args.steps, arch=arch, channels=args.channels)
+        print(f"{arch} {args.channels} ch, input {size}, fp32: {rate:.1f} samples/s against ResNet-18 at 112 "
+              f"{reference:.1f}: {rate / reference:.2f}×")
     scene = Scene.load("builtin:coffee", 227)
     from fusionservo.maps import MapSpec
 
