@@ -39,9 +39,9 @@ class DemoBudget:
 
     n_images: int = 600
     size: int = 227
-    train: tuple = (("epochs", 3), ("train_pairs_per_epoch", 4000), ("lr_drop_period", 2), ("val_pairs", 200),
+    train: tuple = (("epochs", 4), ("train_pairs_per_epoch", 4000), ("lr_drop_period", 3), ("val_pairs", 200),
                     ("eval_pairs", 1000))
-    dagger: tuple = (("starts", 16), ("steps", 150), ("every", 3), ("epochs", 1), ("pairs", 1500))
+    dagger: tuple = (("starts", 20), ("steps", 200), ("every", 4), ("epochs", 1), ("pairs", 2000))
     episodes: int = 10
     max_steps: int = 500
 
