@@ -16,8 +16,8 @@ Everything is a function of ``(seed, epoch)``: the same seed gives the same pair
 in order (a shuffled sampler would render a chunk per item): their order is random already; the
 next chunk is rendered in a background thread while the current one is used. ``input_size`` resizes
 the inputs there, exactly as :class:`~fusionservo.models.FusionNet` would (bilinear, corners not
-aligned): the training thread then batches a fifth of the bytes at 112 from 227 (the batching
-copy alone took ≈ 70 ms of a 235 ms step at 227).
+aligned): the training thread then batches 18 % of the bytes at 96 from 227 (at 227 the batching
+copy alone took ≈ 70 ms of a 235 ms step).
 """
 
 from __future__ import annotations

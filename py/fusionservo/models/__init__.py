@@ -7,10 +7,11 @@ linear outputs, wrapped with input resizing and normalization and label de-stand
 Architectures (``arch``):
 
 - ``"resnet18"`` — seed 000 Fig. 2;
-- ``"resnet18-half"`` — the same layout at half width (32–256 channels), from scratch only: the
-  trunk of the ``servo`` preset, about 3.6× the training throughput of ResNet-18 on 2 cores;
+- ``"resnet18-half"`` — the same layout at half width (32–256 channels), from scratch only:
+  about 3.6× the training throughput of ResNet-18 on 2 cores;
 - ``"resnet18-quarter"`` — the same layout at quarter width (16–128 channels), from scratch only:
-  2.3× the training throughput of ``resnet18-half`` at 112×112 on 2 cores;
+  the trunk of the ``servo`` preset, at 96×96 3.6× the training step of ``resnet18-half`` at 112
+  on 2 cores, with the same validation loss on one scene;
 - ``"alexnet"`` — seed 001 Fig. 4, fully connected layers kept except the last;
 - ``"ribeiro"`` — Ribeiro et al.'s direct-regression CNN, seed 001's from-scratch baseline,
   Glorot-initialized (:mod:`.ribeiro` says where its layer list comes from).
