@@ -43,8 +43,13 @@ DEFAULT_KMEANS = {"k": 3, "seed": 0, "max_iter": 50}
 
 
 def load_image(spec: str) -> np.ndarray:
-    """The RGB uint8 image named by ``spec``: ``builtin:NAME`` or a file path (PNG, JPEG, …)."""
-    if spec.startswith("builtin:"):
+    """The RGB uint8 image named by ``spec``: ``builtin:NAME``, ``dead-leaves:SEED`` (a procedural
+    texture, :mod:`.procedural`) or a file path (PNG, JPEG, …)."""
+    from .procedural import DEAD_LEAVES, dead_leaves, parse_dead_leaves
+
+    if spec.startswith(DEAD_LEAVES):
+        image = dead_leaves(parse_dead_leaves(spec))
+    elif spec.startswith("builtin:"):
         name = spec.split(":", 1)[1]
         if name not in BUILTIN_SCENES:
             raise ValueError(f"unknown built-in scene {name!r}; choose one of {', '.join(BUILTIN_SCENES)}")
