@@ -56,14 +56,19 @@ def test_fine_tuning_starts_from_the_init_run(base, tmp_path):
         train({**base, "out": tmp_path / "both", "init_run": str(src), "stage1_run": str(src)})
 
 
-def test_rollouts_in_several_processes_visit_the_same_states(base, tmp_path):
+def test_rollouts_in_several_processes_visit_the_same_states(base, tmp_path, monkeypatch):
+    import fusionservo.policy
     from fusionservo.data.dataset import load
     from fusionservo.learn.dagger import collect_states
     from fusionservo.learn.export import export
 
     policy = export(train({**base, "out": tmp_path / "src"}), "onnx")
     scene = load(base["data"]).scene()
+    loads = []
+    real_load = fusionservo.policy.load_policy
+    monkeypatch.setattr(fusionservo.policy, "load_policy", lambda *a, **k: loads.append(a) or real_load(*a, **k))
     one = collect_states(policy, scene, starts=3, steps=8, every=3, progress=False)
+    assert len(loads) == 1  # one process: the network is loaded once for its three episode groups
     two = collect_states(policy, scene, starts=3, steps=8, every=3, progress=False, workers=2)
     assert 3 <= len(one[1]) <= 3 * 3 and one[1].shape[1:] == (4, 4)
     np.testing.assert_array_equal(one[0], two[0])

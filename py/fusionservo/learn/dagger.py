@@ -28,12 +28,14 @@ ROLLOUT_SEED = 2000
 
 def _rollout(policy, scene, poses: np.ndarray, steps: int, every: int, lam: float, antisymmetric: bool,
              threads: int | None) -> np.ndarray:
-    """Every ``every``-th camera pose of the closed-loop episodes from ``poses``, concatenated (imports
-    no torch: a rollout process starts in a second, not in torch's 4–11 s)."""
+    """Every ``every``-th camera pose of the closed-loop episodes from ``poses``, concatenated;
+    ``policy``: a loaded :class:`~fusionservo.policy.Policy` or its path (imports no torch: a rollout
+    process starts in a second, not in torch's 4–11 s)."""
     from ..loop.servo import LoopSettings, PolicyController, iter_episodes
-    from ..policy import load_policy
+    from ..policy import Policy, load_policy
 
-    controller = PolicyController(load_policy(policy, threads), "policy", antisymmetric=antisymmetric)
+    net = policy if isinstance(policy, Policy) else load_policy(policy, threads)
+    controller = PolicyController(net, "policy", antisymmetric=antisymmetric)
     episodes = iter_episodes(scene, controller, poses, None, lam, LoopSettings(max_steps=steps), None, "dagger")
     # Step 0 is the start, drawn from the sampler already.
     return np.concatenate([r.poses[1::every] for r in episodes])
@@ -65,9 +67,11 @@ def collect_states(policy, scene, starts: int = 60, steps: int = 500, seed: int 
     args = (steps, every, lam, antisymmetric, 1 if workers > 1 else None)
     bar = tqdm(total=starts, desc="rollouts", unit="episode", disable=not progress)
     if workers == 1:
-        visited = []
+        from ..policy import load_policy
+
+        net, visited = load_policy(policy), []  # loaded once for every group
         for on, group in tasks:
-            visited.append(_rollout(policy, on, group, *args))
+            visited.append(_rollout(net, on, group, *args))
             bar.update(len(group))
     else:
         # Spawned: Rust's thread pool and onnxruntime do not survive a fork.
@@ -83,9 +87,14 @@ def collect_states(policy, scene, starts: int = 60, steps: int = 500, seed: int 
                                "workers > 1 must start under `if __name__ == \"__main__\":` (processes are "
                                "spawned and import the script), or pass workers=1") from e
         except BaseException:
-            # An interrupt stops the other episodes instead of waiting for them (no public call does).
-            for process in list(pool._processes.values()):
-                process.terminate()
+            # An interrupt stops the other episodes instead of waiting for them: Python ≥ 3.14 has a
+            # public call for it; before, only the executor's own process table reaches them.
+            terminate = getattr(pool, "terminate_workers", None)
+            if terminate is not None:
+                terminate()
+            else:
+                for process in list(pool._processes.values()):
+                    process.terminate()
             raise
         finally:
             pool.shutdown(cancel_futures=True)
