@@ -1,0 +1,288 @@
+//! Textured triangle meshes and the scene of posed instances the rasterizer draws.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use fusionservo_core::se3::{check_rigid, inverse};
+use fusionservo_core::{Mat4, Vec3};
+
+use crate::error::RenderError;
+
+/// An RGB texture, `height × width × 3` bytes, sampled bilinearly with its edge texels repeated.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Texture {
+    rgb: Vec<u8>,
+    width: usize,
+    height: usize,
+}
+
+impl Texture {
+    /// Checks that `rgb` holds `height·width·3` bytes of a non-empty image.
+    pub fn new(rgb: Vec<u8>, width: usize, height: usize) -> Result<Texture, RenderError> {
+        if width == 0 || height == 0 || rgb.len() != width * height * 3 {
+            return Err(RenderError::InvalidMesh(format!(
+                "texture must be H×W×3 RGB with H, W ≥ 1: {} bytes for {width}×{height} (expected {})",
+                rgb.len(),
+                width * height * 3
+            )));
+        }
+        Ok(Texture { rgb, width, height })
+    }
+
+    /// Texture width in texels.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    /// Texture height in texels.
+    pub fn height(&self) -> usize {
+        self.height
+    }
+
+    /// The texels, row-major RGB.
+    pub fn rgb(&self) -> &[u8] {
+        &self.rgb
+    }
+
+    /// Bilinear sample at texel coordinates `(x, y)` (texel centres at integers), clamped to the
+    /// texture's edge.
+    pub fn sample(&self, x: f64, y: f64) -> [f64; 3] {
+        let x = x.clamp(0.0, (self.width - 1) as f64);
+        let y = y.clamp(0.0, (self.height - 1) as f64);
+        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+        let (x1, y1) = ((x0 + 1).min(self.width - 1), (y0 + 1).min(self.height - 1));
+        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+        let texel = |xx: usize, yy: usize, c: usize| f64::from(self.rgb[(yy * self.width + xx) * 3 + c]);
+        std::array::from_fn(|c| {
+            let top = texel(x0, y0, c) * (1.0 - fx) + texel(x1, y0, c) * fx;
+            let bottom = texel(x0, y1, c) * (1.0 - fx) + texel(x1, y1, c) * fx;
+            top * (1.0 - fy) + bottom * fy
+        })
+    }
+}
+
+/// A triangle mesh in its own frame: vertex positions (metres), per-vertex texture coordinates
+/// (texel units, centre of the top-left texel at `(0, 0)`) and one texture.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mesh {
+    positions: Vec<Vec3>,
+    texcoords: Vec<[f64; 2]>,
+    triangles: Vec<[u32; 3]>,
+    texture: Texture,
+    closed: bool,
+}
+
+impl Mesh {
+    /// Validates and builds a mesh: at least one vertex and one triangle, finite positions and
+    /// texture coordinates (one per vertex), triangle indices in range and distinct, and no edge
+    /// shared by more than two triangles (a non-manifold edge has no inside or outside).
+    pub fn new(
+        positions: Vec<Vec3>,
+        texcoords: Vec<[f64; 2]>,
+        triangles: Vec<[u32; 3]>,
+        texture: Texture,
+    ) -> Result<Mesh, RenderError> {
+        let bad = |m: String| Err(RenderError::InvalidMesh(m));
+        if positions.is_empty() || triangles.is_empty() {
+            return bad(format!(
+                "mesh must have ≥ 1 vertex and ≥ 1 triangle, got {} vertices and {} triangles",
+                positions.len(),
+                triangles.len()
+            ));
+        }
+        if texcoords.len() != positions.len() {
+            return bad(format!(
+                "mesh needs one texture coordinate per vertex: {} for {} vertices",
+                texcoords.len(),
+                positions.len()
+            ));
+        }
+        if let Some(i) = positions.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
+            return bad(format!("mesh vertex {i} is not finite: {:?}", positions[i]));
+        }
+        if let Some(i) = texcoords.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
+            return bad(format!("mesh texture coordinate {i} is not finite: {:?}", texcoords[i]));
+        }
+        let n = positions.len();
+        for (t, tri) in triangles.iter().enumerate() {
+            if tri.iter().any(|&i| i as usize >= n) {
+                return bad(format!("mesh triangle {t} {tri:?} indexes past the {n} vertices"));
+            }
+            if tri[0] == tri[1] || tri[1] == tri[2] || tri[0] == tri[2] {
+                return bad(format!("mesh triangle {t} {tri:?} repeats a vertex"));
+            }
+        }
+        let closed = edge_use(&triangles)?;
+        Ok(Mesh { positions, texcoords, triangles, texture, closed })
+    }
+
+    /// Vertex positions in the mesh frame, metres.
+    pub fn positions(&self) -> &[Vec3] {
+        &self.positions
+    }
+
+    /// Texture coordinates, texel units.
+    pub fn texcoords(&self) -> &[[f64; 2]] {
+        &self.texcoords
+    }
+
+    /// Triangles as vertex indices.
+    pub fn triangles(&self) -> &[[u32; 3]] {
+        &self.triangles
+    }
+
+    /// The texture.
+    pub fn texture(&self) -> &Texture {
+        &self.texture
+    }
+
+    /// Whether every edge is shared by exactly two triangles (the mesh bounds a volume).
+    pub fn is_closed(&self) -> bool {
+        self.closed
+    }
+
+    /// Whether point `p` (mesh frame) lies inside a closed mesh: the parity of a ray's crossings
+    /// (Möller & Trumbore 1997); always `false` for an open mesh.
+    pub fn contains(&self, p: &Vec3) -> bool {
+        if !self.closed {
+            return false;
+        }
+        // A direction no axis-aligned face or edge is parallel to, so grazing hits are unlikely.
+        let dir = Vec3::new(0.577_215_664_901_532_9, 0.362_880_0, 0.731_058_578_630_004_9);
+        let crossings = self.triangles.iter().filter(|t| {
+            let [a, b, c] = t.map(|i| self.positions[i as usize]);
+            ray_hits_triangle(p, &dir, &a, &b, &c)
+        });
+        crossings.count() % 2 == 1
+    }
+}
+
+/// `true` when every edge has exactly two triangles; an error when one has more.
+fn edge_use(triangles: &[[u32; 3]]) -> Result<bool, RenderError> {
+    let mut uses: HashMap<(u32, u32), u32> = HashMap::with_capacity(triangles.len() * 3 / 2);
+    for (t, tri) in triangles.iter().enumerate() {
+        for (a, b) in [(tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])] {
+            let count = uses.entry((a.min(b), a.max(b))).or_insert(0);
+            *count += 1;
+            if *count > 2 {
+                return Err(RenderError::InvalidMesh(format!(
+                    "mesh is non-manifold: edge ({}, {}) of triangle {t} is shared by more than two triangles",
+                    a.min(b),
+                    a.max(b)
+                )));
+            }
+        }
+    }
+    Ok(uses.values().all(|&c| c == 2))
+}
+
+/// Whether the ray `origin + s·dir`, `s > 0`, crosses triangle `abc` (Möller & Trumbore 1997).
+fn ray_hits_triangle(origin: &Vec3, dir: &Vec3, a: &Vec3, b: &Vec3, c: &Vec3) -> bool {
+    let (e1, e2) = (b - a, c - a);
+    let h = dir.cross(&e2);
+    let det = e1.dot(&h);
+    if det.abs() < 1e-300 {
+        return false;
+    }
+    let s = origin - a;
+    let u = s.dot(&h) / det;
+    if !(0.0..=1.0).contains(&u) {
+        return false;
+    }
+    let q = s.cross(&e1);
+    let v = dir.dot(&q) / det;
+    v >= 0.0 && u + v <= 1.0 && e2.dot(&q) / det > 0.0
+}
+
+/// One instance of a mesh in the world: its pose `wTo` and its instance id (≥ 1) in the mask.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SceneObject {
+    /// The mesh, shared between instances.
+    pub mesh: Arc<Mesh>,
+    /// Pose `wTo` of the mesh frame in the world.
+    pub pose: Mat4,
+    /// Instance id written to the mask where this object is the nearest surface.
+    pub id: u16,
+}
+
+/// Lambert shading by a directional light fixed in the world: each triangle's colour is scaled
+/// by `ambient + (1 − ambient)·|n·l|` (two-sided, so a mesh's winding does not matter).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Light {
+    /// Unit direction towards the light, world frame.
+    pub direction_world: Vec3,
+    /// Share of the light that reaches every surface, in `[0, 1]`.
+    pub ambient: f64,
+}
+
+/// Posed meshes, the colour of pixels that see none of them, the near clipping distance and an
+/// optional light.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MeshScene {
+    objects: Vec<SceneObject>,
+    fill: [u8; 3],
+    near: f64,
+    light: Option<Light>,
+}
+
+impl MeshScene {
+    /// Validates and builds a scene: ≥ 1 object, rigid poses, distinct ids ≥ 1, `near > 0`
+    /// finite, and a light with a unit direction and `ambient ∈ [0, 1]`.
+    pub fn new(objects: Vec<SceneObject>, fill: [u8; 3], near: f64, light: Option<Light>) -> Result<MeshScene, RenderError> {
+        let bad = |m: String| Err(RenderError::InvalidMesh(m));
+        if objects.is_empty() {
+            return bad("a mesh scene needs at least one object, got none".into());
+        }
+        for (i, o) in objects.iter().enumerate() {
+            if o.id == 0 {
+                return bad(format!("object {i} has id 0; ids are ≥ 1 (0 marks the background in the mask)"));
+            }
+            if let Some(j) = objects[..i].iter().position(|p| p.id == o.id) {
+                return bad(format!("objects {j} and {i} share the id {}; each instance needs its own", o.id));
+            }
+            check_rigid(&o.pose).map_err(|e| RenderError::InvalidMesh(format!("object {i}'s pose wTo: {e}")))?;
+        }
+        if !(near.is_finite() && near > 0.0) {
+            return bad(format!("near must be a finite distance > 0 m, got {near}"));
+        }
+        if let Some(l) = light {
+            let unit = (l.direction_world.norm() - 1.0).abs() < 1e-9;
+            if !unit || !(0.0..=1.0).contains(&l.ambient) {
+                return bad(format!(
+                    "light needs a unit direction and ambient in [0, 1], got |direction| = {} and ambient = {}",
+                    l.direction_world.norm(),
+                    l.ambient
+                ));
+            }
+        }
+        Ok(MeshScene { objects, fill, near, light })
+    }
+
+    /// The posed meshes.
+    pub fn objects(&self) -> &[SceneObject] {
+        &self.objects
+    }
+
+    /// Colour of pixels that see no object.
+    pub fn fill(&self) -> [u8; 3] {
+        self.fill
+    }
+
+    /// Near clipping distance, metres: surfaces closer to the camera plane are cut away.
+    pub fn near(&self) -> f64 {
+        self.near
+    }
+
+    /// The light, if the scene is shaded.
+    pub fn light(&self) -> Option<Light> {
+        self.light
+    }
+
+    /// The id of a closed object whose volume contains the camera centre of `w_t_c`, if any.
+    pub fn object_containing(&self, w_t_c: &Mat4) -> Option<u16> {
+        self.objects.iter().find_map(|o| {
+            let c = inverse(&o.pose) * w_t_c.column(3);
+            o.mesh.contains(&c.xyz()).then_some(o.id)
+        })
+    }
+}
