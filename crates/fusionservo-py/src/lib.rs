@@ -6,6 +6,7 @@
 mod batch;
 mod convert;
 mod geometry;
+mod render;
 mod scene;
 mod sim;
 mod vision;
@@ -17,6 +18,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<scene::Scene>()?;
     geometry::register(m)?;
     vision::register(m)?;
+    render::register(m)?;
     sim::register(m)?;
     Ok(())
 }

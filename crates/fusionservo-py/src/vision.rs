@@ -43,14 +43,14 @@ fn kernel(f_s: i128, f_sd: f64) -> PyResult<GaussianKernel> {
     GaussianKernel::new(side, f_sd).map_err(value_error)
 }
 
-/// A zeroed buffer of `count` bytes (`None`: their count overflowed) holding `what`, or a
+/// A zeroed buffer of `count` values (`None`: their count overflowed) holding `what`, or a
 /// `ValueError` when it cannot be allocated: `vec!` would abort the interpreter instead.
-fn zeroed(count: Option<usize>, what: &str) -> PyResult<Vec<u8>> {
-    let too_large = || value_error(format!("{what} do not fit in memory ({} bytes)", count.map_or_else(|| "over 2^64".to_string(), |n| n.to_string())));
+pub fn zeroed<T: Copy + Default>(count: Option<usize>, what: &str) -> PyResult<Vec<T>> {
+    let too_large = || value_error(format!("{what} do not fit in memory ({} values)", count.map_or_else(|| "over 2^64".to_string(), |n| n.to_string())));
     let n = count.ok_or_else(too_large)?;
     let mut buffer = Vec::new();
     buffer.try_reserve_exact(n).map_err(|_| too_large())?;
-    buffer.resize(n, 0);
+    buffer.resize(n, T::default());
     Ok(buffer)
 }
 
@@ -178,7 +178,7 @@ fn render_views<'py>(py: Python<'py>, scene: &Bound<'py, PyAny>, poses: &Bound<'
     }
     let mats: Vec<Mat4> = contiguous(&poses, "poses")?.chunks_exact(16).map(Mat4::from_row_slice).collect();
     let (h, w) = (scene.height(), scene.width());
-    let mut out = zeroed(mats.len().checked_mul(h * w * 3), &format!("{} views of {h}×{w}×3 bytes", mats.len()))?;
+    let mut out: Vec<u8> = zeroed(mats.len().checked_mul(h * w * 3), &format!("{} views of {h}×{w}×3 bytes", mats.len()))?;
     py.detach(|| scene.render_batch(&mats, &mut out)).map_err(value_error)?;
     Ok(Array4::from_shape_vec((mats.len(), h, w, 3), out).map_err(value_error)?.into_pyarray(py))
 }

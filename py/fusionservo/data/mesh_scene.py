@@ -1,0 +1,199 @@
+"""Mesh scenes (issue 13): textured triangle meshes rendered by the Rust rasterizer
+(``crates/fusionservo-render``) to RGB, metric depth and instance masks — real 3-D structure
+where :class:`~fusionservo.data.scene.Scene` has one plane.
+
+A :class:`MeshScene` holds posed meshes, the camera intrinsics ``K`` and image size its views use,
+and a reference pose (the camera the scene was captured from, or the planar scene's reference).
+Sources:
+
+- an RGB-D capture (:meth:`MeshScene.from_rgbd`): every ``step``-th pixel back-projected with its
+  depth (``X = Z·K⁻¹(u, v, 1)``) to a vertex, textured by the full-resolution image; grid cells
+  whose depths are unknown or jump by more than ``max_jump`` (relative) are dropped, so no
+  triangle bridges a foreground edge and the background behind it. The capture's camera frame
+  is the world frame, so its reference pose is the identity;
+- a file ``PATH.npz`` with ``rgb`` (H×W×3 uint8), ``depth`` (H×W metres; NaN or 0 = unknown)
+  and ``K`` (3×3 pixels) (:meth:`MeshScene.load`);
+- ``builtin:motorcycle``: the Middlebury 2014 "Motorcycle" stereo pair scikit-image ships, at a
+  quarter of its 2964×2000 resolution (:func:`motorcycle`);
+- a planar :class:`~fusionservo.data.scene.Scene` as two triangles (:meth:`MeshScene.from_planar`),
+  to compare the two renderers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .. import _core
+from .. import geometry as g
+from .._io import as_float_array, batch, check_rgb
+
+#: Middlebury 2014 "Motorcycle" calibration (calib.txt) at its full 2964×2000 resolution.
+MOTORCYCLE_FULL = {"f": 3979.911, "cx0": 1244.772, "cx1": 1369.115, "cy": 1019.507, "baseline_m": 0.193001,
+                   "doffs": 124.343, "width": 2964, "height": 2000}
+#: Relative depth step across one grid cell above which a capture's cell is not meshed.
+DEFAULT_MAX_JUMP = 0.05
+DEFAULT_NEAR = 0.01
+
+
+@dataclass(frozen=True)
+class RGBD:
+    """Views of a mesh scene: ``rgb`` ``(..., H, W, 3)`` uint8, ``depth`` ``(..., H, W)`` float32
+    metres along the optical axis (NaN where nothing is seen), ``mask`` ``(..., H, W)`` uint16
+    instance ids (0 = background)."""
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    mask: np.ndarray
+
+
+@dataclass(frozen=True)
+class MeshObject:
+    """One posed mesh: its ``_core.Mesh``, world pose ``wTo`` (4×4) and instance id (≥ 1)."""
+
+    mesh: "_core.Mesh"
+    pose: np.ndarray
+    id: int
+
+
+class MeshScene:
+    """Posed meshes seen through a pinhole camera ``K`` of ``size = (H, W)``; see the module
+    docstring. ``reference_pose`` is the 6-vector world pose of the reference camera."""
+
+    def __init__(self, name: str, objects: list[MeshObject], K: np.ndarray, size: tuple[int, int],
+                 reference_pose=(0.0, 0.0, 0.0, 0.0, 0.0, 0.0), fill=(0, 0, 0), near: float = DEFAULT_NEAR,
+                 light_direction=None, ambient: float = 0.3):
+        K = as_float_array(K, "K")
+        if K.shape != (3, 3):
+            raise ValueError(f"K must be 3×3, got shape {K.shape}")
+        h, w = (int(s) for s in size)
+        pose = as_float_array(reference_pose, "reference_pose")
+        if pose.shape != (6,):
+            raise ValueError(f"reference_pose must be (x, y, z, φ, θ, ψ), got shape {pose.shape}")
+        self.name, self.objects, self.K, self.size = name, list(objects), K, (h, w)
+        self.reference_pose = pose
+        light = None if light_direction is None else [float(v) for v in light_direction]
+        self._core = _core.MeshScene([(o.mesh, np.ascontiguousarray(o.pose, np.float64), int(o.id)) for o in self.objects],
+                                     [int(c) for c in fill], float(near), light, float(ambient))
+        _core.render_mesh(self._core, np.ascontiguousarray(K), w, h, np.zeros((0, 16)))  # validates K and size now
+
+    @classmethod
+    def from_rgbd(cls, name: str, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, step: int = 1,
+                  max_jump: float = DEFAULT_MAX_JUMP, fill=(0, 0, 0), near: float = DEFAULT_NEAR) -> "MeshScene":
+        """The mesh of one RGB-D capture (module docstring), seen through the capture's own camera."""
+        rgb = check_rgb(rgb, "rgb")
+        depth = np.asarray(depth, np.float64)
+        if depth.shape != rgb.shape[:2]:
+            raise ValueError(f"depth must be H×W like rgb {rgb.shape[:2]}, got shape {depth.shape}")
+        if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 1:
+            raise ValueError(f"step must be an integer ≥ 1, got {step!r}")
+        if not max_jump > 0:
+            raise ValueError(f"max_jump must be > 0, got {max_jump}")
+        positions, texcoords, triangles = grid_mesh(depth, as_float_array(K, "K"), int(step), float(max_jump))
+        mesh = _core.Mesh(positions, texcoords, triangles, np.ascontiguousarray(rgb))
+        return cls(name, [MeshObject(mesh, np.eye(4), 1)], K, rgb.shape[:2], fill=fill, near=near)
+
+    @classmethod
+    def from_planar(cls, scene) -> "MeshScene":
+        """A planar :class:`~fusionservo.data.scene.Scene` as two triangles spanning its reference
+        image's texel centres, seen through the same camera from the same reference pose."""
+        h, w = scene.size
+        corners = np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]], np.float64)
+        ref = g.pose_to_matrix(scene.reference_pose)
+        rays = np.linalg.solve(scene.K, np.c_[corners, np.ones(4)].T).T
+        n_c = ref[:3, :3].T @ scene.plane_normal
+        d_c = scene.plane_distance - scene.plane_normal @ ref[:3, 3]
+        points = rays * (d_c / (rays @ n_c))[:, None]
+        world = points @ ref[:3, :3].T + ref[:3, 3]
+        mesh = _core.Mesh(np.ascontiguousarray(world), corners, np.array([[0, 1, 2], [0, 2, 3]], np.uint32),
+                          np.ascontiguousarray(scene.image))
+        return cls(f"mesh:{scene.name}", [MeshObject(mesh, np.eye(4), 1)], scene.K, scene.size, scene.reference_pose,
+                   scene.fill)
+
+    @classmethod
+    def load(cls, spec: str, step: int = 1, max_jump: float = DEFAULT_MAX_JUMP) -> "MeshScene":
+        """``builtin:motorcycle`` or an RGB-D capture ``PATH.npz`` (module docstring)."""
+        if spec == "builtin:motorcycle":
+            return motorcycle(step, max_jump)[0]
+        path = Path(spec)
+        if path.suffix != ".npz":
+            raise ValueError(f"a mesh scene is builtin:motorcycle or an RGB-D capture PATH.npz, got {spec!r}")
+        if not path.is_file():
+            raise FileNotFoundError(f"no RGB-D capture at {path}")
+        with np.load(path) as f:
+            missing = [k for k in ("rgb", "depth", "K") if k not in f.files]
+            if missing:
+                raise ValueError(f"{path} lacks {missing}; an RGB-D capture holds rgb (H×W×3 uint8), depth (H×W m) and K (3×3)")
+            rgb, depth, K = f["rgb"], f["depth"].astype(np.float64), f["K"]
+        depth = np.where(depth > 0, depth, np.nan)  # 0 marks unknown depth, as depth cameras write it
+        return cls.from_rgbd(str(path), rgb, depth, K, step, max_jump)
+
+    def render_rgbd(self, poses: np.ndarray, K: np.ndarray | None = None) -> RGBD:
+        """Views from world-frame camera poses ``(..., 6)`` or ``(..., 4, 4)``, rendered in Rust on
+        all cores with the GIL released; ``K``: another camera of the same size (a stereo pair's
+        second camera), default the scene's."""
+        lead, (flat,) = batch([(poses, [(6,), (4, 4)], "poses")])
+        mats = g.pose_to_matrix(flat) if flat.shape[1] == 6 else flat.reshape(-1, 4, 4)
+        h, w = self.size
+        K = self.K if K is None else as_float_array(K, "K")
+        rgb, depth, mask = _core.render_mesh(self._core, np.ascontiguousarray(K), w, h,
+                                             np.ascontiguousarray(mats.reshape(-1, 16), np.float64))
+        return RGBD(rgb.reshape(lead + (h, w, 3)), depth.reshape(lead + (h, w)), mask.reshape(lead + (h, w)))
+
+    def render(self, poses: np.ndarray) -> np.ndarray:
+        """RGB views ``(..., H, W, 3)`` uint8, as :meth:`Scene.render <fusionservo.data.scene.Scene.render>`."""
+        return self.render_rgbd(poses).rgb
+
+
+def grid_mesh(depth: np.ndarray, K: np.ndarray, step: int, max_jump: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(positions N×3, texcoords N×2, triangles M×3 uint32)`` of a depth map's grid (every
+    ``step``-th pixel, the last row and column included), camera frame; a cell's two triangles
+    are kept where their three depths are known and within ``1 + max_jump`` of each other."""
+    h, w = depth.shape
+    us, vs = _grid(w, step), _grid(h, step)
+    uu, vv = np.meshgrid(us, vs)
+    z = depth[np.ix_(vs, us)]
+    rays = np.stack([uu, vv, np.ones_like(uu)], -1).astype(np.float64) @ np.linalg.inv(K).T
+    points = rays * z[..., None]
+    ids = np.arange(z.size).reshape(z.shape)
+    a, b, c, d = ids[:-1, :-1], ids[:-1, 1:], ids[1:, :-1], ids[1:, 1:]
+    tris = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([b, d, c], -1).reshape(-1, 3)])
+    zt = z.reshape(-1)[tris]
+    with np.errstate(invalid="ignore"):
+        keep = np.isfinite(zt).all(1) & (zt.min(1) > 0) & (zt.max(1) <= zt.min(1) * (1 + max_jump))
+    tris = tris[keep]
+    if len(tris) == 0:
+        raise ValueError("the depth map gives no triangle: every grid cell has unknown depth or a jump above max_jump")
+    # Only vertices some triangle uses: unknown depths never reach the renderer.
+    used, inverse = np.unique(tris, return_inverse=True)
+    texcoords = np.stack([uu.reshape(-1), vv.reshape(-1)], -1).astype(np.float64)
+    return (np.ascontiguousarray(points.reshape(-1, 3)[used]), np.ascontiguousarray(texcoords[used]),
+            inverse.reshape(-1, 3).astype(np.uint32))
+
+
+def _grid(n: int, step: int) -> np.ndarray:
+    return np.unique(np.r_[np.arange(0, n, step), n - 1])
+
+
+def motorcycle(step: int = 1, max_jump: float = DEFAULT_MAX_JUMP) -> tuple[MeshScene, np.ndarray, np.ndarray, np.ndarray]:
+    """``(scene, right image, right camera K, right camera pose wTc 4×4)`` of the Middlebury
+    "Motorcycle" pair in scikit-image (741×500, a quarter of the full resolution): the left view
+    meshed from its disparity (``Z = f·B / (d + doffs)``, all in quarter-resolution pixels),
+    the right camera ``B`` to the right of the left one (``cx`` shifted by ``doffs``)."""
+    import skimage.data
+
+    left, right, disparity = skimage.data.stereo_motorcycle()
+    s = left.shape[1] / MOTORCYCLE_FULL["width"]
+    c = MOTORCYCLE_FULL
+    # Pixel centres scale about the top-left pixel's corner: x' = (x + 0.5)·s − 0.5.
+    f, cy = c["f"] * s, (c["cy"] + 0.5) * s - 0.5
+    K_left = np.array([[f, 0, (c["cx0"] + 0.5) * s - 0.5], [0, f, cy], [0, 0, 1]])
+    K_right = np.array([[f, 0, (c["cx1"] + 0.5) * s - 0.5], [0, f, cy], [0, 0, 1]])
+    depth = f * c["baseline_m"] / (disparity.astype(np.float64) + c["doffs"] * s)
+    depth[~np.isfinite(disparity)] = np.nan
+    scene = MeshScene.from_rgbd("builtin:motorcycle", left, depth, K_left, step, max_jump)
+    right_pose = np.eye(4)
+    right_pose[0, 3] = c["baseline_m"]
+    return scene, right, K_right, right_pose

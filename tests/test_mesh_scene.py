@@ -1,0 +1,163 @@
+"""Mesh scenes and the RGB-D rasterizer from Python, against the homography renderer, analytic
+depth and the real right view of the Middlebury pair."""
+
+import numpy as np
+import pytest
+
+from fusionservo import _core
+from fusionservo import geometry as g
+from fusionservo.data.mesh_scene import MeshObject, MeshScene, grid_mesh, motorcycle
+from fusionservo.data.scene import Scene
+
+
+def psnr(a: np.ndarray, b: np.ndarray, where: np.ndarray) -> float:
+    err = ((a.astype(np.float64) - b.astype(np.float64)) ** 2)[where].mean()
+    return float(10 * np.log10(255.0**2 / err))
+
+
+def interior(mask: np.ndarray) -> np.ndarray:
+    """Covered pixels whose four neighbours are covered too (the silhouette's band left out)."""
+    m = mask > 0
+    inner = m.copy()
+    inner[1:-1, 1:-1] &= m[:-2, 1:-1] & m[2:, 1:-1] & m[1:-1, :-2] & m[1:-1, 2:]
+    inner[[0, -1], :] = False
+    inner[:, [0, -1]] = False
+    return inner
+
+
+def test_a_planar_scene_as_a_mesh_renders_as_the_homography_does():
+    scene = Scene.load("builtin:coffee", 64)
+    mesh = MeshScene.from_planar(scene)
+    rng = np.random.default_rng(0)
+    poses = np.asarray(scene.reference_pose) + rng.normal(0, [0.02, 0.02, 0.03, 0.05, 0.05, 0.2], (6, 6))
+    views, warped = mesh.render_rgbd(poses), scene.render(poses)
+    mats = g.pose_to_matrix(poses)
+    K_inv = np.linalg.inv(scene.K)
+    for i in range(len(poses)):
+        inner = interior(views.mask[i])
+        assert inner.mean() > 0.3
+        assert psnr(views.rgb[i], warped[i], inner) >= 45.0
+        # Depth: the ray–plane intersection of each pixel's ray with z_w = 0.
+        c_R, c_t = mats[i][:3, :3], mats[i][:3, 3]
+        n_c, d_c = c_R.T @ scene.plane_normal, scene.plane_distance - scene.plane_normal @ c_t
+        v, u = np.nonzero(views.mask[i])
+        rays = np.c_[u, v, np.ones_like(u)] @ K_inv.T
+        z = d_c / (rays @ n_c)
+        np.testing.assert_allclose(views.depth[i][v, u], z, rtol=1e-6)
+        assert np.isnan(views.depth[i][views.mask[i] == 0]).all()
+
+
+def test_the_left_mesh_seen_from_the_right_camera_reproduces_the_real_right_image():
+    # Middlebury's right image is data no one here made: the depth, the calibration and the
+    # rasterizer must all be right for the left view's mesh to reproduce it.
+    scene, right, K_right, right_pose = motorcycle(step=2)
+    view = scene.render_rgbd(right_pose, K_right)
+    seen = view.mask > 0
+    assert seen.mean() > 0.7
+    left_as_is = scene.render(np.eye(4))
+    rendered, unwarped = psnr(view.rgb, right, seen), psnr(left_as_is, right, seen)
+    assert rendered >= 25.0, f"{rendered:.1f} dB"
+    assert rendered >= unwarped + 10.0, f"{rendered:.1f} dB against {unwarped:.1f} dB for the left image itself"
+    # Motorcycle depths lie between 2 and 5 m (disparities 7–66 px at this scale).
+    assert 1.9 < np.nanmin(view.depth) and np.nanmax(view.depth) < 5.2
+
+
+def step_capture(h: int = 40, w: int = 50):
+    """A capture of a box (0.5 m) in front of a wall (1 m): the depth jumps at the box's edge."""
+    K = np.array([[60.0, 0, (w - 1) / 2], [0, 60.0, (h - 1) / 2], [0, 0, 1]])
+    depth = np.ones((h, w))
+    depth[10:25, 15:30] = 0.5
+    depth[0, 0] = np.nan
+    rgb = np.random.default_rng(1).integers(0, 256, (h, w, 3), dtype=np.uint8)
+    return rgb, depth, K
+
+
+def test_a_capture_seen_from_its_own_camera_gives_back_its_pixels_and_depths():
+    rgb, depth, K = step_capture()
+    scene = MeshScene.from_rgbd("capture", rgb, depth, K)
+    view = scene.render_rgbd(np.zeros(6))
+    seen = view.mask > 0
+    np.testing.assert_array_equal(view.rgb[seen], rgb[seen])
+    np.testing.assert_allclose(view.depth[seen], depth[seen], rtol=1e-6)
+    # No triangle bridges the jump: no depth between the box and the wall, anywhere.
+    assert not ((view.depth > 0.55) & (view.depth < 0.95)).any()
+    # Seen from the side, the wall behind the box shows a hole (background) where the box hid it.
+    side = scene.render_rgbd(np.array([0.15, 0, 0, 0, 0, 0.0]))
+    assert (side.mask == 0).sum() > (view.mask == 0).sum() + 20
+
+
+def test_grid_mesh_drops_cells_of_unknown_depth_and_keeps_the_rest():
+    rgb, depth, K = step_capture()
+    positions, texcoords, triangles = grid_mesh(depth, K, 1, 0.05)
+    assert np.isfinite(positions).all() and triangles.max() < len(positions)
+    # Every vertex back-projects to its pixel: K·X/Z gives the texel it carries.
+    proj = positions @ K.T
+    np.testing.assert_allclose(proj[:, :2] / proj[:, 2:], texcoords, atol=1e-9)
+    coarse = grid_mesh(depth, K, 4, 0.05)
+    assert len(coarse[2]) < len(triangles) / 10
+    with pytest.raises(ValueError, match="no triangle"):
+        grid_mesh(np.full((5, 5), np.nan), K, 1, 0.05)
+
+
+def test_an_rgbd_capture_file_loads_with_zero_as_unknown_depth(tmp_path):
+    rgb, depth, K = step_capture()
+    depth0 = np.where(np.isnan(depth), 0.0, depth).astype(np.float32)
+    np.savez(tmp_path / "cap.npz", rgb=rgb, depth=depth0, K=K)
+    scene = MeshScene.load(str(tmp_path / "cap.npz"))
+    assert scene.size == rgb.shape[:2]
+    np.testing.assert_array_equal(scene.render(np.zeros(6)), MeshScene.from_rgbd("c", rgb, depth, K).render(np.zeros(6)))
+    np.savez(tmp_path / "bad.npz", rgb=rgb, K=K)
+    with pytest.raises(ValueError, match=r"lacks \['depth'\]"):
+        MeshScene.load(str(tmp_path / "bad.npz"))
+    with pytest.raises(ValueError, match="PATH.npz"):
+        MeshScene.load("builtin:coffee")
+    with pytest.raises(FileNotFoundError):
+        MeshScene.load(str(tmp_path / "none.npz"))
+
+
+def cube(half: float = 0.1) -> "_core.Mesh":
+    corners = np.array([[x, y, z] for z in (-half, half) for y in (-half, half) for x in (-half, half)], np.float64)
+    quads = [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]]
+    tris = np.array([t for q in quads for t in ([q[0], q[1], q[2]], [q[0], q[2], q[3]])], np.uint32)
+    return _core.Mesh(corners, np.zeros((8, 2)), tris, np.full((1, 1, 3), 200, np.uint8))
+
+
+def test_objects_get_their_ids_and_bad_input_says_what_was_expected():
+    K = np.array([[50.0, 0, 15.5], [0, 50.0, 11.5], [0, 0, 1]])
+    box = cube()
+    assert box.closed and box.n_triangles == 12
+    near, far = np.eye(4), np.eye(4)
+    near[:3, 3], far[:3, 3] = (0, 0, 0.6), (0.15, 0, 1.0)
+    scene = MeshScene("boxes", [MeshObject(box, far, 2), MeshObject(box, near, 7)], K, (24, 32))
+    view = scene.render_rgbd(np.zeros((2, 6)))
+    assert view.rgb.shape == (2, 24, 32, 3) and view.depth.shape == view.mask.shape == (2, 24, 32)
+    assert view.mask[0, 11, 15] == 7 and view.depth[0, 11, 15] == pytest.approx(0.5)
+    assert set(np.unique(view.mask)) == {0, 2, 7}
+    inside = np.eye(4)
+    inside[:3, 3] = (0, 0, 0.62)
+    with pytest.raises(ValueError, match="inside the closed mesh of object 7"):
+        scene.render_rgbd(inside)
+    with pytest.raises(ValueError, match="texture must be a 3-D uint8"):
+        _core.Mesh(np.zeros((3, 3)), np.zeros((3, 2)), np.array([[0, 1, 2]], np.uint32), np.zeros((2, 2), np.uint8))
+    with pytest.raises(ValueError, match="texture must be H×W×3"):
+        _core.Mesh(np.zeros((3, 3)), np.zeros((3, 2)), np.array([[0, 1, 2]], np.uint32), np.zeros((2, 2, 4), np.uint8))
+    with pytest.raises(ValueError, match="triangles must be a 2-D uint32"):
+        _core.Mesh(np.zeros((3, 3)), np.zeros((3, 2)), np.array([[0, 1, 2]]), np.zeros((2, 2, 3), np.uint8))
+    with pytest.raises(ValueError, match="non-manifold"):
+        _core.Mesh(np.eye(3)[[0, 1, 2, 2, 2]] + np.array([[0, 0, 0]] * 3 + [[0, 0, 1], [0, 0, 2]]), np.zeros((5, 2)),
+                   np.array([[0, 1, 2], [0, 1, 3], [0, 1, 4]], np.uint32), np.zeros((1, 1, 3), np.uint8))
+    with pytest.raises(ValueError, match="share the id 2"):
+        MeshScene("dup", [MeshObject(box, far, 2), MeshObject(box, near, 2)], K, (24, 32))
+    with pytest.raises(ValueError, match="pinhole"):
+        MeshScene("k", [MeshObject(box, far, 1)], np.eye(3) * 0, (24, 32))
+    with pytest.raises(ValueError, match="depth must be H×W"):
+        MeshScene.from_rgbd("x", np.zeros((4, 4, 3), np.uint8), np.ones((4, 5)), K)
+
+
+def test_frames_are_bit_identical_across_runs():
+    scene = motorcycle(step=4)[0]
+    poses = np.array([[0.01 * i, 0, 0, 0, 0.01, 0] for i in range(4)])
+    a, b = scene.render_rgbd(poses), scene.render_rgbd(poses)
+    assert a.rgb.tobytes() == b.rgb.tobytes() and a.depth.tobytes() == b.depth.tobytes() and a.mask.tobytes() == b.mask.tobytes()
+    single = scene.render_rgbd(poses[2])
+    assert single.depth.tobytes() == a.depth[2].tobytes()
