@@ -50,8 +50,9 @@ def test_a_planar_scene_as_a_mesh_renders_as_the_homography_does():
 def test_the_left_mesh_seen_from_the_right_camera_reproduces_the_real_right_image():
     # Middlebury's right image is data no one here made: the depth, the calibration and the
     # rasterizer must all be right for the left view's mesh to reproduce it.
-    scene, right, K_right, right_pose = motorcycle(step=2)
-    view = scene.render_rgbd(right_pose, K_right)
+    scene, cap = motorcycle(step=2)
+    right = cap.right
+    view = scene.render_rgbd(cap.right_pose, cap.K_right)
     seen = view.mask > 0
     assert seen.mean() > 0.7
     left_as_is = scene.render(np.eye(4))

@@ -49,15 +49,21 @@ impl Texture {
     pub fn sample(&self, x: f64, y: f64) -> [f64; 3] {
         let x = x.clamp(0.0, (self.width - 1) as f64);
         let y = y.clamp(0.0, (self.height - 1) as f64);
-        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
-        let (x1, y1) = ((x0 + 1).min(self.width - 1), (y0 + 1).min(self.height - 1));
+        let (x0, y0) = (x as usize, y as usize); // ≥ 0, so truncation is the floor
         let (fx, fy) = (x - x0 as f64, y - y0 as f64);
-        let texel = |xx: usize, yy: usize, c: usize| f64::from(self.rgb[(yy * self.width + xx) * 3 + c]);
-        std::array::from_fn(|c| {
-            let top = texel(x0, y0, c) * (1.0 - fx) + texel(x1, y0, c) * fx;
-            let bottom = texel(x0, y1, c) * (1.0 - fx) + texel(x1, y1, c) * fx;
-            top * (1.0 - fy) + bottom * fy
-        })
+        let dx = if x0 + 1 < self.width { 3 } else { 0 };
+        let dy = if y0 + 1 < self.height { 3 * self.width } else { 0 };
+        let i = (y0 * self.width + x0) * 3;
+        // The four texels' rows as slices, so the channel loop runs without bounds checks.
+        let (top, bottom) = (&self.rgb[i..i + dx + 3], &self.rgb[i + dy..i + dy + dx + 3]);
+        let mut out = [0.0; 3];
+        for c in 0..3 {
+            let (a, b) = (f64::from(top[c]), f64::from(top[dx + c]));
+            let (d, e) = (f64::from(bottom[c]), f64::from(bottom[dx + c]));
+            let upper = a + (b - a) * fx;
+            out[c] = upper + (d + (e - d) * fx - upper) * fy;
+        }
+        out
     }
 }
 

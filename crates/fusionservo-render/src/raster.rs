@@ -4,8 +4,8 @@
 //! Each triangle, in camera coordinates `P0, P1, P2`, lies on the plane `nᵀX = d` with
 //! `n = (P1 − P0) × (P2 − P0)`. The point it shows at pixel `p = (u, v, 1)` is `X = Z·K⁻¹p`, so
 //! `1/Z = (K⁻ᵀn / d)ᵀ p` is affine in the pixel — the ray–plane intersection itself, evaluated
-//! per pixel, not an interpolation — and its texture coordinate is `c + Z·G p` with `G` the
-//! in-plane barycentric map composed with `K⁻¹`: perspective-correct by construction. Triangles
+//! per pixel, not an interpolation — and its barycentric coordinates are `Z·B⁻¹K⁻¹p` with
+//! `B = [P0 P1 P2]`, so texture coordinates are perspective-correct by construction. Triangles
 //! are clipped at `Z = near` before projection (Sutherland & Hodgman 1974), covered by the
 //! pixel-centre rule with a top-left tie break, and z-tested in f64. Shading runs once per pixel
 //! on the nearest triangle (a visibility buffer), so hidden surfaces cost no texture reads.
@@ -32,14 +32,10 @@ pub struct Frame {
 
 /// What the shading pass needs of a visible triangle.
 struct Setup {
-    /// `1/Z = q·(u, v, 1)`.
-    q: [f64; 3],
-    /// Texture coordinate `= c + Z·(g₀·p, g₁·p)`.
+    /// Texture coordinate `= Z·(g₀·p, g₁·p)` at pixel `p = (u, v, 1)`.
     g: [[f64; 3]; 2],
-    c: [f64; 2],
     /// Lambert factor of the triangle (1 without a light).
     shade: f64,
-    object: usize,
 }
 
 /// Renders the view of `scene` from camera pose `w_t_c` (OpenCV frame) into a new frame.
@@ -106,48 +102,67 @@ pub fn render_into(
     check_pose(scene, w_t_c)?;
     let (w, h) = (camera.width(), camera.height());
     let mut zbuf = vec![f64::INFINITY; w * h];
+    // Visibility buffer: the global index (objects' triangles in order) of the nearest triangle.
     let mut visible = vec![u32::MAX; w * h];
-    let mut setups: Vec<Setup> = Vec::new();
     let c_t_w = inverse(w_t_c);
-    let mut camera_points: Vec<Vec3> = Vec::new();
-    for (oi, object) in scene.objects().iter().enumerate() {
+    // Every object's vertices in camera coordinates, and their pixels (projected once per vertex).
+    let (mut points, mut pixels, mut first_vertex, mut first_triangle) = (Vec::new(), Vec::new(), vec![0], vec![0u32]);
+    for object in scene.objects() {
         let c_t_o = c_t_w * object.pose;
         let (r, t) = (c_t_o.fixed_view::<3, 3>(0, 0), c_t_o.fixed_view::<3, 1>(0, 3));
-        camera_points.clear();
-        camera_points.extend(object.mesh.positions().iter().map(|p| r * p + t));
-        // The light's direction in camera coordinates, for the triangle normals computed there.
-        let light = scene.light().map(|l| (rotation(&c_t_w) * l.direction_world, l.ambient));
-        for tri in object.mesh.triangles() {
-            let [p0, p1, p2] = tri.map(|i| camera_points[i as usize]);
-            let [t0, t1, t2] = tri.map(|i| object.mesh.texcoords()[i as usize]);
-            let Some(mut setup) = triangle_setup(camera, [p0, p1, p2], [t0, t1, t2], oi) else { continue };
-            if let Some((l, ambient)) = light {
-                let cos = (p1 - p0).cross(&(p2 - p0)).normalize().dot(&l).abs();
-                setup.shade = ambient + (1.0 - ambient) * cos;
-            }
-            let index = setups.len() as u32;
-            if cover(camera, scene.near(), [p0, p1, p2], &setup.q, index, &mut zbuf, &mut visible) {
-                setups.push(setup);
+        let start = points.len();
+        points.extend(object.mesh.positions().iter().map(|p| r * p + t));
+        pixels.extend(points[start..].iter().map(|p| if p[2] >= scene.near() { camera.project(p) } else { [f64::NAN; 2] }));
+        first_vertex.push(points.len());
+        first_triangle.push(first_triangle[first_triangle.len() - 1] + object.mesh.triangles().len() as u32);
+    }
+    for (oi, object) in scene.objects().iter().enumerate() {
+        let (pts, pix) = (&points[first_vertex[oi]..first_vertex[oi + 1]], &pixels[first_vertex[oi]..first_vertex[oi + 1]]);
+        for (ti, tri) in object.mesh.triangles().iter().enumerate() {
+            let p = tri.map(|i| pts[i as usize]);
+            let Some(q) = inverse_depth_plane(camera, &p) else { continue };
+            let index = first_triangle[oi] + ti as u32;
+            let corners = tri.map(|i| pix[i as usize]);
+            if corners.iter().all(|c| !c[0].is_nan()) {
+                cover(camera, &corners, &q, index, &mut zbuf, &mut visible);
+            } else {
+                let mut clipped = [Vec3::zeros(); 4];
+                let count = clip_near(p, scene.near(), &mut clipped);
+                let mut polygon = [[0.0; 2]; 4];
+                for (dst, src) in polygon.iter_mut().zip(&clipped[..count]) {
+                    *dst = camera.project(src);
+                }
+                cover(camera, &polygon[..count], &q, index, &mut zbuf, &mut visible);
             }
         }
     }
+    // Shading: one setup per visible triangle, computed when a pixel first needs it.
+    let light = scene.light().map(|l| (rotation(&c_t_w) * l.direction_world, l.ambient));
+    let mut slot = vec![u32::MAX; first_triangle[first_triangle.len() - 1] as usize];
+    let mut setups: Vec<Setup> = Vec::new();
     let fill = scene.fill();
-    for (i, &s) in visible.iter().enumerate() {
-        if s == u32::MAX {
+    for (i, &v) in visible.iter().enumerate() {
+        if v == u32::MAX {
             rgb[i * 3..i * 3 + 3].copy_from_slice(&fill);
             depth[i] = f32::NAN;
             mask[i] = 0;
             continue;
         }
-        let setup = &setups[s as usize];
-        let object = &scene.objects()[setup.object];
+        let oi = if first_triangle.len() == 2 { 0 } else { first_triangle.partition_point(|&f| f <= v) - 1 };
+        let object = &scene.objects()[oi];
+        if slot[v as usize] == u32::MAX {
+            let tri = object.mesh.triangles()[(v - first_triangle[oi]) as usize];
+            let p = tri.map(|k| points[first_vertex[oi] + k as usize]);
+            slot[v as usize] = setups.len() as u32;
+            setups.push(shading_setup(camera, &p, tri.map(|k| object.mesh.texcoords()[k as usize]), light));
+        }
+        let setup = &setups[slot[v as usize] as usize];
         let p = [(i % w) as f64, (i / w) as f64, 1.0];
         let z = zbuf[i];
-        let tx = setup.c[0] + z * dot(setup.g[0], p);
-        let ty = setup.c[1] + z * dot(setup.g[1], p);
-        let colour = object.mesh.texture().sample(tx, ty);
+        let colour = object.mesh.texture().sample(z * dot(setup.g[0], p), z * dot(setup.g[1], p));
         for c in 0..3 {
-            rgb[i * 3 + c] = (colour[c] * setup.shade).round().clamp(0.0, 255.0) as u8;
+            // Non-negative and ≤ 255: adding ½ and truncating rounds to nearest without libm.
+            rgb[i * 3 + c] = (colour[c] * setup.shade + 0.5) as u8;
         }
         depth[i] = z as f32;
         mask[i] = object.id;
@@ -155,83 +170,80 @@ pub fn render_into(
     Ok(())
 }
 
-/// The per-pixel affine maps of a triangle (module docs), or `None` for a degenerate triangle
-/// or one whose plane passes through the camera centre (seen edge-on).
-fn triangle_setup(camera: &Camera, p: [Vec3; 3], t: [[f64; 2]; 3], object: usize) -> Option<Setup> {
+/// `q` with `1/Z = q·(u, v, 1)` on the triangle's plane (module docs), or `None` for a
+/// degenerate triangle or one whose plane passes through the camera centre (seen edge-on).
+fn inverse_depth_plane(camera: &Camera, p: &[Vec3; 3]) -> Option<[f64; 3]> {
     let (e1, e2) = (p[1] - p[0], p[2] - p[0]);
     let n = e1.cross(&e2);
     let d = n.dot(&p[0]);
-    if !(n.norm() > 1e-12 * e1.norm() * e2.norm()) || d.abs() <= 1e-15 * n.norm() * p[0].norm() {
+    let n2 = n.norm_squared();
+    // Vertices are finite (the mesh checks them), so neither side can be NaN.
+    if n2 <= 1e-24 * e1.norm_squared() * e2.norm_squared() || d * d <= 1e-30 * n2 * p[0].norm_squared() {
         return None;
     }
-    let ki_t = camera.k_inv().transpose();
-    let q = ki_t * n / d;
-    // Dual basis of (e1, e2) in the triangle's plane: barycentric λ_i = m_i·(X − P0).
-    let (a, b, c) = (e1.dot(&e1), e1.dot(&e2), e2.dot(&e2));
-    let det = a * c - b * b;
-    let (m1, m2) = ((c * e1 - b * e2) / det, (a * e2 - b * e1) / det);
-    let mut g = [[0.0; 3]; 2];
-    let mut cst = [0.0; 2];
-    for k in 0..2 {
-        // Row k of M = Δ1·m1ᵀ + Δ2·m2ᵀ, then G = M·K⁻¹ and c = t0 − M·P0.
-        let m = (t[1][k] - t[0][k]) * m1 + (t[2][k] - t[0][k]) * m2;
-        let gk = ki_t * m;
-        g[k] = [gk[0], gk[1], gk[2]];
-        cst[k] = t[0][k] - m.dot(&p[0]);
-    }
-    Some(Setup { q: [q[0], q[1], q[2]], g, c: cst, shade: 1.0, object })
+    let q = camera.k_inv().transpose() * n / d;
+    Some([q[0], q[1], q[2]])
 }
 
-/// Z-tests the pixels whose centres the triangle (clipped at `Z = near`) covers, marking each it
-/// wins with `index`; returns whether it won any.
-fn cover(
-    camera: &Camera,
-    near: f64,
-    p: [Vec3; 3],
-    q: &[f64; 3],
-    index: u32,
-    zbuf: &mut [f64],
-    visible: &mut [u32],
-) -> bool {
-    let mut clipped = [Vec3::zeros(); 4];
-    let count = clip_near(p, near, &mut clipped);
+/// The texture map and Lambert factor of a (non-degenerate) triangle: with `B = [P0 P1 P2]`, the
+/// barycentric coordinates of the point seen at pixel `p` are `λ = Z·B⁻¹K⁻¹p`, so its texture
+/// coordinate is `Z·(T·B⁻¹K⁻¹)p` with `T` the 2×3 matrix of the vertices' texture coordinates.
+fn shading_setup(camera: &Camera, p: &[Vec3; 3], t: [[f64; 2]; 3], light: Option<(Vec3, f64)>) -> Setup {
+    // Rows of B⁻¹ = (P1×P2, P2×P0, P0×P1) / det B.
+    let rows = [p[1].cross(&p[2]), p[2].cross(&p[0]), p[0].cross(&p[1])];
+    let det = p[0].dot(&rows[0]);
+    let ki = camera.k_inv();
+    let mut g = [[0.0; 3]; 2];
+    for (k, gk) in g.iter_mut().enumerate() {
+        let m = (t[0][k] * rows[0] + t[1][k] * rows[1] + t[2][k] * rows[2]) / det;
+        let row = m.transpose() * ki;
+        *gk = [row[0], row[1], row[2]];
+    }
+    let shade = light.map_or(1.0, |(l, ambient)| ambient + (1.0 - ambient) * (p[1] - p[0]).cross(&(p[2] - p[0])).normalize().dot(&l).abs());
+    Setup { g, shade }
+}
+
+/// Z-tests the pixels whose centres the convex `polygon` (3 or 4 projected vertices, a
+/// triangle clipped at `Z = near`) covers, marking each it wins with `index`.
+fn cover(camera: &Camera, polygon: &[[f64; 2]], q: &[f64; 3], index: u32, zbuf: &mut [f64], visible: &mut [u32]) {
+    let count = polygon.len();
     if count < 3 {
-        return false;
+        return;
     }
-    let mut poly = [[0.0; 2]; 4];
-    for i in 0..count {
-        poly[i] = camera.project(&clipped[i]);
+    let (w, h) = (camera.width(), camera.height());
+    let (mut x_lo, mut x_hi, mut y_lo, mut y_hi) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for v in polygon {
+        (x_lo, x_hi, y_lo, y_hi) = (x_lo.min(v[0]), x_hi.max(v[0]), y_lo.min(v[1]), y_hi.max(v[1]));
     }
-    let poly = &mut poly[..count];
+    // The pixel centres inside the bounding box.
+    if !(x_hi >= 0.0 && y_hi >= 0.0 && x_lo <= (w - 1) as f64 && y_lo <= (h - 1) as f64) {
+        return;
+    }
+    let (x0, x1) = (first_at_or_above(x_lo), x_hi.min((w - 1) as f64) as usize);
+    let (y0, y1) = (first_at_or_above(y_lo), y_hi.min((h - 1) as f64) as usize);
+    if x0 > x1 || y0 > y1 {
+        return;
+    }
     let area: f64 = (0..count).map(|i| {
-        let (a, b) = (poly[i], poly[(i + 1) % count]);
+        let (a, b) = (polygon[i], polygon[(i + 1) % count]);
         a[0] * b[1] - a[1] * b[0]
     }).sum();
-    if !(area.abs() > 0.0) {
-        return false;
+    if area == 0.0 {
+        return;
     }
-    if area < 0.0 {
-        poly.reverse();
-    }
-    // Edge i: E(x, y) = A·x + B·y + C ≥ 0 inside; ties count on top-left edges only.
+    // Edge i: E(x, y) = A·x + B·y + C > 0 inside (counter-clockwise in the area's sign); a pixel
+    // centre on an edge counts for top-left edges only, so two triangles sharing it do not both.
     let mut edges = [([0.0; 3], false); 4];
     for i in 0..count {
-        let (a, b) = (poly[i], poly[(i + 1) % count]);
+        let (a, b) = if area > 0.0 { (polygon[i], polygon[(i + 1) % count]) } else { (polygon[(i + 1) % count], polygon[i]) };
         let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
         edges[i] = ([-dy, dx, dy * a[0] - dx * a[1]], dy > 0.0 || (dy == 0.0 && dx < 0.0));
     }
     let edges = &edges[..count];
-    let (w, h) = (camera.width(), camera.height());
-    let lo = |k: usize| poly.iter().map(|v| v[k]).fold(f64::INFINITY, f64::min).ceil().max(0.0);
-    let hi = |k: usize, side: usize| poly.iter().map(|v| v[k]).fold(f64::NEG_INFINITY, f64::max).floor().min((side - 1) as f64);
-    let (x0, x1, y0, y1) = (lo(0), hi(0, w), lo(1), hi(1, h));
-    if x0 > x1 || y0 > y1 {
-        return false;
-    }
-    let mut won = false;
-    for y in y0 as usize..=y1 as usize {
+    for y in y0..=y1 {
         let fy = y as f64;
-        for x in x0 as usize..=x1 as usize {
+        let row = y * w;
+        for x in x0..=x1 {
             let fx = x as f64;
             let inside = edges.iter().all(|(e, top_left)| {
                 let v = e[0] * fx + e[1] * fy + e[2];
@@ -241,16 +253,22 @@ fn cover(
                 continue;
             }
             let inv_z = q[0] * fx + q[1] * fy + q[2];
-            let z = 1.0 / inv_z;
-            let i = y * w + x;
-            if inv_z > 0.0 && z < zbuf[i] {
-                zbuf[i] = z;
+            let i = row + x;
+            if inv_z > 0.0 && 1.0 / inv_z < zbuf[i] {
+                zbuf[i] = 1.0 / inv_z;
                 visible[i] = index;
-                won = true;
             }
         }
     }
-    won
+}
+
+/// The smallest integer ≥ `v`, and 0 for `v < 0` (no libm call: this runs per triangle).
+fn first_at_or_above(v: f64) -> usize {
+    if v <= 0.0 {
+        return 0;
+    }
+    let t = v as usize;
+    if (t as f64) < v { t + 1 } else { t }
 }
 
 /// The part of triangle `p` with `Z ≥ near` (Sutherland–Hodgman against one plane): 0, 3 or 4

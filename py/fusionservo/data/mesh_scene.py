@@ -14,7 +14,7 @@ Sources:
 - a file ``PATH.npz`` with ``rgb`` (H×W×3 uint8), ``depth`` (H×W metres; NaN or 0 = unknown)
   and ``K`` (3×3 pixels) (:meth:`MeshScene.load`);
 - ``builtin:motorcycle``: the Middlebury 2014 "Motorcycle" stereo pair scikit-image ships, at a
-  quarter of its 2964×2000 resolution (:func:`motorcycle`);
+  quarter of its 2964×2000 resolution (:func:`motorcycle`, :func:`motorcycle_capture`);
 - a planar :class:`~fusionservo.data.scene.Scene` as two triangles (:meth:`MeshScene.from_planar`),
   to compare the two renderers.
 """
@@ -177,11 +177,24 @@ def _grid(n: int, step: int) -> np.ndarray:
     return np.unique(np.r_[np.arange(0, n, step), n - 1])
 
 
-def motorcycle(step: int = 1, max_jump: float = DEFAULT_MAX_JUMP) -> tuple[MeshScene, np.ndarray, np.ndarray, np.ndarray]:
-    """``(scene, right image, right camera K, right camera pose wTc 4×4)`` of the Middlebury
-    "Motorcycle" pair in scikit-image (741×500, a quarter of the full resolution): the left view
-    meshed from its disparity (``Z = f·B / (d + doffs)``, all in quarter-resolution pixels),
-    the right camera ``B`` to the right of the left one (``cx`` shifted by ``doffs``)."""
+@dataclass(frozen=True)
+class StereoCapture:
+    """A rectified stereo pair with the left view's depth: ``left``, ``right`` H×W×3 uint8,
+    ``depth`` H×W metres (NaN unknown), intrinsics ``K_left``, ``K_right`` and the right camera's
+    pose ``right_pose`` (4×4) in the left camera's frame."""
+
+    left: np.ndarray
+    right: np.ndarray
+    depth: np.ndarray
+    K_left: np.ndarray
+    K_right: np.ndarray
+    right_pose: np.ndarray
+
+
+def motorcycle_capture() -> StereoCapture:
+    """The Middlebury "Motorcycle" pair in scikit-image (741×500, a quarter of the full
+    resolution), depth from its disparity: ``Z = f·B / (d + doffs)``, all in quarter-resolution
+    pixels; the right camera ``B`` to the right of the left one, ``cx`` shifted by ``doffs``."""
     import skimage.data
 
     left, right, disparity = skimage.data.stereo_motorcycle()
@@ -191,9 +204,16 @@ def motorcycle(step: int = 1, max_jump: float = DEFAULT_MAX_JUMP) -> tuple[MeshS
     f, cy = c["f"] * s, (c["cy"] + 0.5) * s - 0.5
     K_left = np.array([[f, 0, (c["cx0"] + 0.5) * s - 0.5], [0, f, cy], [0, 0, 1]])
     K_right = np.array([[f, 0, (c["cx1"] + 0.5) * s - 0.5], [0, f, cy], [0, 0, 1]])
-    depth = f * c["baseline_m"] / (disparity.astype(np.float64) + c["doffs"] * s)
+    with np.errstate(divide="ignore"):
+        depth = f * c["baseline_m"] / (disparity.astype(np.float64) + c["doffs"] * s)
     depth[~np.isfinite(disparity)] = np.nan
-    scene = MeshScene.from_rgbd("builtin:motorcycle", left, depth, K_left, step, max_jump)
     right_pose = np.eye(4)
     right_pose[0, 3] = c["baseline_m"]
-    return scene, right, K_right, right_pose
+    return StereoCapture(left, right, depth, K_left, K_right, right_pose)
+
+
+def motorcycle(step: int = 1, max_jump: float = DEFAULT_MAX_JUMP) -> tuple[MeshScene, StereoCapture]:
+    """``builtin:motorcycle``: the left view of :func:`motorcycle_capture` as a mesh scene (every
+    ``step``-th pixel a vertex), with the capture it was built from."""
+    cap = motorcycle_capture()
+    return MeshScene.from_rgbd("builtin:motorcycle", cap.left, cap.depth, cap.K_left, step, max_jump), cap
