@@ -118,7 +118,7 @@ impl Mesh {
                 return bad(format!("mesh triangle {t} {tri:?} repeats a vertex"));
             }
         }
-        let closed = edge_use(&triangles)?;
+        let closed = edge_use(&triangles, &welded(&positions))?;
         Ok(Mesh { positions, texcoords, triangles, texture, closed })
     }
 
@@ -142,7 +142,8 @@ impl Mesh {
         &self.texture
     }
 
-    /// Whether every edge is shared by exactly two triangles (the mesh bounds a volume).
+    /// Whether every edge is shared by exactly two triangles, vertices at one position counted as
+    /// one (the mesh bounds a volume).
     pub fn is_closed(&self) -> bool {
         self.closed
     }
@@ -163,10 +164,21 @@ impl Mesh {
     }
 }
 
-/// `true` when every edge has exactly two triangles; an error when one has more.
-fn edge_use(triangles: &[[u32; 3]]) -> Result<bool, RenderError> {
+/// Each vertex's index among the distinct positions: vertices repeated only to carry other
+/// texture coordinates (a seam between a box's faces) count as one for the topology.
+fn welded(positions: &[Vec3]) -> Vec<u32> {
+    let mut first: HashMap<[u64; 3], u32> = HashMap::with_capacity(positions.len());
+    // `+ 0.0` maps −0.0 to 0.0, so both zeros weld.
+    let key = |p: &Vec3| [(p[0] + 0.0).to_bits(), (p[1] + 0.0).to_bits(), (p[2] + 0.0).to_bits()];
+    positions.iter().enumerate().map(|(i, p)| *first.entry(key(p)).or_insert(i as u32)).collect()
+}
+
+/// `true` when every edge (between welded vertices) has exactly two triangles; an error when one
+/// has more.
+fn edge_use(triangles: &[[u32; 3]], weld: &[u32]) -> Result<bool, RenderError> {
     let mut uses: HashMap<(u32, u32), u32> = HashMap::with_capacity(triangles.len() * 3 / 2);
     for (t, tri) in triangles.iter().enumerate() {
+        let tri = tri.map(|i| weld[i as usize]);
         for (a, b) in [(tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])] {
             let count = uses.entry((a.min(b), a.max(b))).or_insert(0);
             *count += 1;
