@@ -2,7 +2,7 @@
 
     python bench/bench_mesh_render.py [--size 227] [--triangles 20000] [--frames 200] [--repeat 3]
 
-The scene is the Middlebury motorcycle's mesh (``builtin:motorcycle``), its grid coarsened until
+The scene is the Middlebury motorcycle's mesh (``rgbd:motorcycle``), its grid coarsened until
 it has at least ``--triangles`` triangles or fewer, seen through its left camera scaled to a
 ``size × size`` image, from ``frames`` poses a few centimetres around the left camera. Timed:
 (a) one frame per call (the servo loop's case, one thread), (b) all frames in one batched call
@@ -89,7 +89,7 @@ def main() -> None:
     n_tri = scene.objects[0].mesh.n_triangles
     K = scaled_camera(scene.K, scene.size[1], args.size)
     rng = np.random.default_rng(0)
-    mats = g.pose_to_matrix(rng.normal(0, [0.02, 0.02, 0.05, 0.01, 0.01, 0.02], (args.frames, 6)))
+    mats = g.pose_to_matrix(scene.reference_pose) @ g.pose_to_matrix(rng.normal(0, [0.02, 0.02, 0.05, 0.01, 0.01, 0.02], (args.frames, 6)))
     flat = np.ascontiguousarray(mats.reshape(-1, 16))
 
     def one_by_one():
@@ -105,7 +105,10 @@ def main() -> None:
     print(f"{n_tri} triangles (motorcycle grid step {step}) at {args.size}×{args.size}, {seen:.0%} of the image covered")
     print(f"ours: {single * 1e3:.2f} ms per frame one at a time ({1 / single:.0f} frames/s), "
           f"batched {1 / batched:.0f} frames/s on {os.cpu_count()} cores (target ≥ 1,000)")
-    tiny = tiny_renderer((*grid_mesh(cap.depth, cap.K_left, step, 0.05), cap.left), K, args.size, mats[: max(10, args.frames // 10)])
+    positions, texcoords, triangles = grid_mesh(cap.depth, cap.K_left, step, 0.05)
+    ref = g.pose_to_matrix(scene.reference_pose)  # where the scene places the capture's camera
+    world = positions @ ref[:3, :3].T + ref[:3, 3]
+    tiny = tiny_renderer((world, texcoords, triangles, cap.left), K, args.size, mats[: max(10, args.frames // 10)])
     if tiny is None:
         print("pybullet not installed: TinyRenderer not measured (pip install pybullet)")
     else:

@@ -32,6 +32,21 @@ def scene_parts(side: int, focal: float) -> dict:
             "distance_world": 0.0, "fill": np.array([9, 9, 9], np.uint8)}
 
 
+#: A unit quad at z = 1 m (positions, texcoords, triangles, texture) and a camera looking at it.
+QUAD = (np.array([[-1.0, -1, 1], [1, -1, 1], [1, 1, 1], [-1, 1, 1]]), np.zeros((4, 2)),
+        np.array([[0, 1, 2], [0, 2, 3]], np.uint32), np.full((2, 2, 3), 7, np.uint8))
+LOOK_AT_QUAD = np.eye(4)
+LOOKING_AWAY = np.diag([1.0, -1.0, -1.0, 1.0])  # turned about x: the quad is behind the camera
+
+
+def _quad():
+    return _core.Mesh(*QUAD)
+
+
+def _mesh_scene():
+    return _core.MeshScene([(_quad(), np.eye(4), 1)], [0, 0, 0], 0.01)
+
+
 H = W = 32
 SCENE = scene_parts(H, 30.0)
 K, IMAGE = SCENE["k"], SCENE["image"]
@@ -146,6 +161,30 @@ CASES = {
                             lambda f: f(SCENE, FREE, "not callable", "zero", START, REF),
                             lambda f: f(SCENE, {"ur5_base": [1.0, 0.0]}, _policy, "zero", START, REF),
                             lambda f: f({**SCENE, "normal_world": np.ones(2)}, FREE, _policy, "zero", START, REF)]),
+    "Mesh": (lambda f: f(*QUAD),
+             [lambda f: f(QUAD[0][:, :2].copy(), *QUAD[1:]),
+              lambda f: f(QUAD[0], QUAD[1][:3].copy(), *QUAD[2:]),
+              lambda f: f(*QUAD[:2], QUAD[2].astype(np.int64), QUAD[3]),
+              lambda f: f(*QUAD[:2], QUAD[2] + 4, QUAD[3]),
+              lambda f: f(*QUAD[:3], QUAD[3][..., :2].copy()),
+              lambda f: f(np.full((4, 3), np.nan), *QUAD[1:])]),
+    "MeshScene": (lambda f: f([(_quad(), np.eye(4), 1)], [0, 0, 0], 0.01),
+                  [lambda f: f([(_quad(), np.eye(3), 1)], [0, 0, 0], 0.01),
+                   lambda f: f([(_quad(), np.eye(4), 0)], [0, 0, 0], 0.01),
+                   lambda f: f([(_quad(), np.eye(4), 2), (_quad(), np.eye(4), 2)], [0, 0, 0], 0.01),
+                   lambda f: f([(_quad(), np.eye(4), 1)], [0, 0, 0], 0.0),
+                   lambda f: f([(_quad(), np.eye(4), 1)], [0, 0, 0], 0.01, [0.0, 0.0, 2.0]),
+                   lambda f: f([], [0, 0, 0], 0.01)]),
+    "MeshView": (lambda f: f(_mesh_scene(), K, W, H, LOOK_AT_QUAD),
+                 [lambda f: f(_mesh_scene(), K[:2].copy(), W, H, LOOK_AT_QUAD),
+                  lambda f: f(_mesh_scene(), K, 0, H, LOOK_AT_QUAD),
+                  lambda f: f(_mesh_scene(), K, W, H, LOOK_AT_QUAD[:3].copy()),
+                  lambda f: f(_mesh_scene(), K, W, H, LOOKING_AWAY)]),
+    "render_mesh": (lambda f: f(_mesh_scene(), K, W, H, LOOK_AT_QUAD.reshape(1, 16)),
+                    [lambda f: f(_mesh_scene(), K, W, H, LOOK_AT_QUAD),
+                     lambda f: f(_mesh_scene(), K.astype(np.float32), W, H, LOOK_AT_QUAD.reshape(1, 16)),
+                     lambda f: f(_mesh_scene(), np.eye(3) * 0, W, H, LOOK_AT_QUAD.reshape(1, 16)),
+                     lambda f: f(_mesh_scene(), K, W, H, np.full((1, 16), np.nan))]),
     "Scene": (lambda f: f(IMAGE, K, REF, np.array([0.0, 0.0, 1.0]), 0.0, np.zeros(3, np.uint8)),
               [lambda f: f(IMAGE[..., :1].copy(), K, REF, np.array([0.0, 0.0, 1.0]), 0.0, np.zeros(3, np.uint8)),
                lambda f: f(IMAGE, K.astype(np.float32), REF, np.array([0.0, 0.0, 1.0]), 0.0, np.zeros(3, np.uint8)),

@@ -52,10 +52,11 @@ def test_the_left_mesh_seen_from_the_right_camera_reproduces_the_real_right_imag
     # rasterizer must all be right for the left view's mesh to reproduce it.
     scene, cap = motorcycle(step=2)
     right = cap.right
-    view = scene.render_rgbd(cap.right_pose, cap.K_right)
+    left_pose = g.pose_to_matrix(scene.reference_pose)
+    view = scene.render_rgbd(left_pose @ cap.right_pose, cap.K_right)
     seen = view.mask > 0
     assert seen.mean() > 0.7
-    left_as_is = scene.render(np.eye(4))
+    left_as_is = scene.render(left_pose)
     rendered, unwarped = psnr(view.rgb, right, seen), psnr(left_as_is, right, seen)
     assert rendered >= 25.0, f"{rendered:.1f} dB"
     assert rendered >= unwarped + 10.0, f"{rendered:.1f} dB against {unwarped:.1f} dB for the left image itself"
@@ -75,7 +76,7 @@ def step_capture(h: int = 40, w: int = 50):
 
 def test_a_capture_seen_from_its_own_camera_gives_back_its_pixels_and_depths():
     rgb, depth, K = step_capture()
-    scene = MeshScene.from_rgbd("capture", rgb, depth, K)
+    scene = MeshScene.from_rgbd("capture", rgb, depth, K, reference_pose=np.zeros(6))
     view = scene.render_rgbd(np.zeros(6))
     seen = view.mask > 0
     np.testing.assert_array_equal(view.rgb[seen], rgb[seen])
@@ -104,14 +105,15 @@ def test_an_rgbd_capture_file_loads_with_zero_as_unknown_depth(tmp_path):
     rgb, depth, K = step_capture()
     depth0 = np.where(np.isnan(depth), 0.0, depth).astype(np.float32)
     np.savez(tmp_path / "cap.npz", rgb=rgb, depth=depth0, K=K)
-    scene = MeshScene.load(str(tmp_path / "cap.npz"))
+    scene = MeshScene.load(str(tmp_path / "cap.npz"), step=1)
     assert scene.size == rgb.shape[:2]
-    np.testing.assert_array_equal(scene.render(np.zeros(6)), MeshScene.from_rgbd("c", rgb, depth, K).render(np.zeros(6)))
+    np.testing.assert_array_equal(scene.render(scene.reference_pose), MeshScene.from_rgbd("c", rgb, depth, K).render(scene.reference_pose))
     np.savez(tmp_path / "bad.npz", rgb=rgb, K=K)
     with pytest.raises(ValueError, match=r"lacks \['depth'\]"):
         MeshScene.load(str(tmp_path / "bad.npz"))
     with pytest.raises(ValueError, match="PATH.npz"):
         MeshScene.load("builtin:coffee")
+    assert MeshScene.load(str(tmp_path / "cap.npz"), size=20).size == (20, 20)
     with pytest.raises(FileNotFoundError):
         MeshScene.load(str(tmp_path / "none.npz"))
 
@@ -157,8 +159,34 @@ def test_objects_get_their_ids_and_bad_input_says_what_was_expected():
 
 def test_frames_are_bit_identical_across_runs():
     scene = motorcycle(step=4)[0]
-    poses = np.array([[0.01 * i, 0, 0, 0, 0.01, 0] for i in range(4)])
+    poses = np.asarray(scene.reference_pose) + np.array([[0.01 * i, 0, 0, 0, 0.01, 0] for i in range(4)])
     a, b = scene.render_rgbd(poses), scene.render_rgbd(poses)
     assert a.rgb.tobytes() == b.rgb.tobytes() and a.depth.tobytes() == b.depth.tobytes() and a.mask.tobytes() == b.mask.tobytes()
     single = scene.render_rgbd(poses[2])
     assert single.depth.tobytes() == a.depth[2].tobytes()
+
+
+def test_the_servo_loop_runs_on_a_mesh_scene_and_logs_its_depth(tmp_path):
+    import base64
+    import json
+
+    from mcap.reader import make_reader
+
+    from fusionservo.loop.servo import LoopSettings, iter_episodes
+
+    rgb, depth, K = step_capture()
+    scene = MeshScene.from_rgbd("capture", rgb, depth, K)
+    ref = g.pose_to_matrix(scene.reference_pose)
+    starts = ref @ g.pose_to_matrix(np.array([[0.01, -0.005, 0.01, 0.01, 0.0, 0.02]]))
+    for controller in ("pbvs", "ibvs"):
+        r = next(iter_episodes(scene, controller, starts, None, 0.5, LoopSettings(max_steps=400), tmp_path / controller, "t"))
+        assert r.translation_error[-1] < 1e-3 < r.translation_error[0] and r.rotation_error[-1] < 1e-3, controller
+    with open(r.mcap, "rb") as f:
+        messages = [(ch.topic, json.loads(m.data)) for _, ch, m in make_reader(f).iter_messages(topics=["/camera/depth"])]
+    assert len(messages) == len(r.poses)
+    last = messages[-1][1]
+    assert (last["encoding"], last["width"], last["height"]) == ("32FC1", 50, 40)
+    logged = np.frombuffer(base64.b64decode(last["data"]), "<f4").reshape(40, 50)
+    rendered = scene.render_rgbd(r.poses[-1]).depth
+    np.testing.assert_array_equal(np.isnan(logged), np.isnan(rendered))
+    np.testing.assert_array_equal(logged[~np.isnan(logged)], rendered[~np.isnan(rendered)])

@@ -91,6 +91,45 @@ impl MeshScene {
     }
 }
 
+/// A mesh scene through one camera, as the servo loop takes it: `scene` a `MeshScene`, `k` 3×3,
+/// the image size, and the reference pose `wTc` (4×4) whose optical axis places the IBVS target.
+#[pyclass(frozen, module = "fusionservo._core")]
+pub struct MeshView {
+    pub inner: fusionservo_sim::scene_view::MeshView,
+}
+
+#[pymethods]
+impl MeshView {
+    #[new]
+    fn new(scene: &Bound<'_, MeshScene>, k: &Bound<'_, PyAny>, width: usize, height: usize, reference_pose: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let camera = camera(k, width, height)?;
+        let pose = mat4(&f64_2d(reference_pose, "reference_pose")?, "reference_pose")?;
+        let inner = fusionservo_sim::scene_view::MeshView::new(scene.get().inner.clone(), camera, &pose).map_err(value_error)?;
+        Ok(MeshView { inner })
+    }
+
+    /// Image height, px.
+    #[getter]
+    fn height(&self) -> usize {
+        self.inner.camera().height()
+    }
+
+    /// Image width, px.
+    #[getter]
+    fn width(&self) -> usize {
+        self.inner.camera().width()
+    }
+}
+
+/// A pinhole camera from a 3×3 `k` and an image size, checked.
+fn camera(k: &Bound<'_, PyAny>, width: usize, height: usize) -> PyResult<Camera> {
+    let k = array::<f64, Ix2>(k, "k")?;
+    if k.shape() != [3, 3] {
+        return Err(value_error(format!("k must be 3×3, got shape {:?}", k.shape())));
+    }
+    Camera::new(Mat3::from_row_slice(contiguous(&k, "k")?), width, height).map_err(value_error)
+}
+
 type Views<'py> = (Bound<'py, PyArray4<u8>>, Bound<'py, PyArray3<f32>>, Bound<'py, PyArray3<u16>>);
 
 /// Views of a mesh scene from N world-frame camera poses (`N×16` row-major 4×4) through a
@@ -98,11 +137,7 @@ type Views<'py> = (Bound<'py, PyArray4<u8>>, Bound<'py, PyArray3<f32>>, Bound<'p
 /// NaN where nothing is seen, mask N×H×W uint16 instance ids, 0 = background)`, views in parallel.
 #[pyfunction]
 fn render_mesh<'py>(py: Python<'py>, scene: &Bound<'py, MeshScene>, k: &Bound<'py, PyAny>, width: usize, height: usize, poses: &Bound<'py, PyAny>) -> PyResult<Views<'py>> {
-    let k = array::<f64, Ix2>(k, "k")?;
-    if k.shape() != [3, 3] {
-        return Err(value_error(format!("k must be 3×3, got shape {:?}", k.shape())));
-    }
-    let camera = Camera::new(Mat3::from_row_slice(contiguous(&k, "k")?), width, height).map_err(value_error)?;
+    let camera = camera(k, width, height)?;
     let poses = f64_2d(poses, "poses")?;
     if poses.shape()[1] != 16 {
         return Err(value_error(format!("poses must be N×16 row-major 4×4, got shape {:?}", poses.shape())));
@@ -125,6 +160,7 @@ fn render_mesh<'py>(py: Python<'py>, scene: &Bound<'py, MeshScene>, k: &Bound<'p
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Mesh>()?;
     m.add_class::<MeshScene>()?;
+    m.add_class::<MeshView>()?;
     m.add_function(wrap_pyfunction!(render_mesh, m)?)?;
     Ok(())
 }

@@ -4,6 +4,8 @@
 
 use crate::convert::{array, contiguous, dict, item, mat4, value_error};
 use fusionservo_core::{Mat3, Vec3};
+use crate::render::MeshView;
+use fusionservo_sim::scene_view::SceneView;
 use fusionservo_vision::planar_scene::PlanarScene;
 use numpy::ndarray::{Array1, Array2, Array3, Ix1, Ix2, Ix3};
 use numpy::{IntoPyArray, PyUntypedArrayMethods};
@@ -101,10 +103,12 @@ impl Scene {
     }
 }
 
-/// A scene argument: a `Scene` handle, or a dict of its six parts built for this call.
+/// A scene argument: a `Scene` handle, a dict of its six parts built for this call, or a
+/// `MeshView` handle (a mesh scene through its camera).
 pub enum SceneArg<'py> {
     Handle(Bound<'py, Scene>),
     Built(Box<PlanarScene>),
+    Mesh(Bound<'py, MeshView>),
 }
 
 impl<'py> SceneArg<'py> {
@@ -112,6 +116,9 @@ impl<'py> SceneArg<'py> {
     pub fn new(obj: &Bound<'py, PyAny>) -> PyResult<Self> {
         if let Ok(handle) = obj.cast::<Scene>() {
             return Ok(SceneArg::Handle(handle.clone()));
+        }
+        if let Ok(handle) = obj.cast::<MeshView>() {
+            return Ok(SceneArg::Mesh(handle.clone()));
         }
         let d = dict(obj, "scene", &PARTS)?;
         let part = |key: &str| {
@@ -123,11 +130,21 @@ impl<'py> SceneArg<'py> {
         Ok(SceneArg::Built(Box::new(scene)))
     }
 
-    /// The scene.
-    pub fn get(&self) -> &PlanarScene {
+    /// The planar scene, or a `ValueError` for a mesh scene (`what` names the caller).
+    pub fn planar(&self, what: &str) -> PyResult<&PlanarScene> {
+        match self {
+            SceneArg::Handle(h) => Ok(&h.get().inner),
+            SceneArg::Built(s) => Ok(s),
+            SceneArg::Mesh(_) => Err(value_error(format!("{what} takes a planar Scene; render a mesh scene with render_mesh"))),
+        }
+    }
+
+    /// The scene as the servo loop sees it, planar or mesh.
+    pub fn view(&self) -> &dyn SceneView {
         match self {
             SceneArg::Handle(h) => &h.get().inner,
-            SceneArg::Built(s) => s,
+            SceneArg::Built(s) => s.as_ref(),
+            SceneArg::Mesh(m) => &m.get().inner,
         }
     }
 }

@@ -13,7 +13,7 @@ use fusionservo_sim::episode::EpisodeMetrics;
 use fusionservo_sim::robot::{RobotKind, Ur5Config};
 use fusionservo_sim::servo_loop::{run_logged_episode, Episode, LoopConfig, McapLog};
 use fusionservo_sim::ur5;
-use fusionservo_vision::planar_scene::PlanarScene;
+use fusionservo_sim::scene_view::SceneView;
 use numpy::ndarray::{Array1, Array2, Array3, Ix3};
 use numpy::{IntoPyArray, PyArray2, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
@@ -220,7 +220,7 @@ fn to_dict<'py>(py: Python<'py>, e: &Episode, h: usize, w: usize, mcap: Option<P
 
 /// One episode from `start` to `desired`; with `log` set, its MCAP log is written.
 fn episode(
-    scene: &PlanarScene,
+    scene: &dyn SceneView,
     settings: &Settings,
     controller: &mut dyn Controller,
     start: &Mat4,
@@ -242,7 +242,7 @@ fn paths(obj: Option<&Bound<'_, PyAny>>, episodes: usize) -> PyResult<Option<Vec
 }
 
 /// Episodes of a Rust oracle (one of `oracle_names()`) from N start poses (N×4×4) to one desired
-/// pose (4×4), run in parallel without the GIL. `scene` is a `Scene` (or its dict), `settings` a
+/// pose (4×4), run in parallel without the GIL. `scene` is a `Scene` (or its dict) or a `MeshView`, `settings` a
 /// dict as `loop_defaults()` returns (missing keys take those defaults). `mcap_paths`, if given,
 /// has one path per episode.
 #[pyfunction]
@@ -263,7 +263,7 @@ fn run_oracle_episodes<'py>(
     image_every: i128,
 ) -> PyResult<Vec<Bound<'py, PyDict>>> {
     let scene = SceneArg::new(scene)?;
-    let scene = scene.get();
+    let scene = scene.view();
     let settings = Settings::new(settings)?;
     let desired = mat4(&f64_2d(desired, "desired")?, "desired")?;
     let starts = array::<f64, Ix3>(starts, "starts")?;
@@ -307,7 +307,7 @@ fn run_policy_episode<'py>(
     image_every: i128,
 ) -> PyResult<Bound<'py, PyDict>> {
     let scene = SceneArg::new(scene)?;
-    let scene = scene.get();
+    let scene = scene.view();
     let settings = Settings::new(settings)?;
     let (start, desired) = (mat4(&f64_2d(start, "start")?, "start")?, mat4(&f64_2d(desired, "desired")?, "desired")?);
     let image_every = unsigned(image_every, "image_every")?;

@@ -171,7 +171,7 @@ fn surf_maps<'py>(
 #[pyfunction]
 fn render_views<'py>(py: Python<'py>, scene: &Bound<'py, PyAny>, poses: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray4<u8>>> {
     let scene = SceneArg::new(scene)?;
-    let scene = scene.get();
+    let scene = scene.planar("render_views")?;
     let poses = f64_2d(poses, "poses")?;
     if poses.shape()[1] != 16 {
         return Err(value_error(format!("poses must be N×16 row-major 4×4, got shape {:?}", poses.shape())));

@@ -5,31 +5,21 @@
 use fusionservo_core::ibvs::{ibvs_velocity, Interaction};
 use fusionservo_core::se3::{inverse, rotation, translation};
 use fusionservo_core::{label_law, pbvs, GeometryError, Mat3, Mat4, Vec3, Vec6};
-use fusionservo_vision::planar_scene::PlanarScene;
+use crate::scene_view::SceneView;
 
 /// Side of the virtual IBVS square, m (ViSP's `tutorial-ibvs-4pts` uses 0.2 m).
 pub const IBVS_SIDE: f64 = 0.2;
-
-/// Where the reference camera's optical axis meets the scene plane (`PlanarScene::new` checked
-/// that it does, in front of the camera).
-pub fn optical_axis_on_plane(scene: &PlanarScene) -> Vec3 {
-    let r = scene.reference_pose();
-    let origin = Vec3::new(r[(0, 3)], r[(1, 3)], r[(2, 3)]);
-    let axis = Vec3::new(r[(0, 2)], r[(1, 2)], r[(2, 2)]);
-    let n = scene.normal_world();
-    origin + axis * ((scene.distance_world() - n.dot(&origin)) / n.dot(&axis))
-}
 
 /// The oracles [`by_name`] builds, by name.
 pub const ORACLES: [&str; 4] = ["pbvs", "label", "label-printed", "ibvs"];
 
 /// A fresh oracle by name (one of [`ORACLES`]) with gain `lambda`; `ibvs` servoes the corners of a
-/// square of side `ibvs_side` m on the scene plane ([`IbvsController::on_scene`]) with the
+/// square of side `ibvs_side` m where the reference camera looks ([`IbvsController::on_scene`]) with the
 /// interaction matrix `interaction` (`current`, `desired` or `mean`), which the other laws ignore.
 pub fn by_name(
     name: &str,
     lambda: f64,
-    scene: &PlanarScene,
+    scene: &dyn SceneView,
     ibvs_side: f64,
     interaction: &str,
 ) -> Result<Box<dyn Controller + Send>, String> {
@@ -141,9 +131,11 @@ impl IbvsController {
         IbvsController { corners, lambda, interaction }
     }
 
-    /// The square of side `side` on the scene plane, centred on the reference optical axis.
-    pub fn on_scene(scene: &PlanarScene, side: f64, lambda: f64, interaction: Interaction) -> Self {
-        Self::square(optical_axis_on_plane(scene), *scene.normal_world(), side, lambda, interaction)
+    /// The square of side `side` centred where the reference optical axis meets the scene
+    /// ([`SceneView::target`]).
+    pub fn on_scene(scene: &dyn SceneView, side: f64, lambda: f64, interaction: Interaction) -> Self {
+        let (centre, normal) = scene.target();
+        Self::square(centre, normal, side, lambda, interaction)
     }
 
     /// Normalized coordinates and depths of the corners seen from `w_t_c`.
@@ -180,6 +172,7 @@ impl Controller for IbvsController {
 mod tests {
     use super::*;
     use fusionservo_core::se3::{integrate_twist, pose_to_matrix};
+    use fusionservo_vision::planar_scene::PlanarScene;
 
     fn observe<'a>(pose: &'a Mat4, desired: &'a Mat4, k: &'a Mat3) -> Observation<'a> {
         Observation { step: 0, camera_pose: pose, desired_pose: desired, image: &[], desired_image: &[], width: 0, height: 0, k }
@@ -213,20 +206,6 @@ mod tests {
             let d = inverse(&t) * desired;
             assert!(translation(&d).norm() < 1e-6, "{} did not converge", c.name());
         }
-    }
-
-    #[test]
-    fn square_centre_is_on_the_reference_optical_axis() {
-        let (w, h) = (8usize, 6usize);
-        let k = Mat3::new(40.0, 0.0, 3.5, 0.0, 40.0, 2.5, 0.0, 0.0, 1.0);
-        // A reference camera tilted 0.3 rad from straight down, over the plane z = 0.1.
-        let reference = pose_to_matrix(&Vec6::new(0.1, -0.2, 0.5, std::f64::consts::PI - 0.3, 0.0, 0.0));
-        let scene = PlanarScene::new(vec![0; w * h * 3], w, h, k, reference, Vec3::z(), 0.1, [0; 3]).unwrap();
-        let p = optical_axis_on_plane(&scene);
-        assert!((p.z - 0.1).abs() < 1e-12);
-        let along = p - Vec3::new(0.1, -0.2, 0.5);
-        let axis = Vec3::new(reference[(0, 2)], reference[(1, 2)], reference[(2, 2)]);
-        assert!(along.cross(&axis).norm() < 1e-12 && along.dot(&axis) > 0.0);
     }
 
     #[test]

@@ -69,8 +69,9 @@ pub struct StepRecord {
 
 /// Receives every step as it happens (an MCAP writer, a progress display, …).
 pub trait StepSink {
-    /// Called once per step with the rendered current image (`height×width×3` RGB).
-    fn record(&mut self, step: &StepRecord, image: &[u8], width: usize, height: usize) -> Result<(), String>;
+    /// Called once per step with the rendered current image (`height×width×3` RGB) and, when the
+    /// scene has depth, its depth (`height×width` metres, NaN where nothing is seen).
+    fn record(&mut self, step: &StepRecord, image: &[u8], depth: Option<&[f32]>, width: usize, height: usize) -> Result<(), String>;
 }
 
 /// Per-episode metrics.

@@ -1,5 +1,5 @@
 //! Closed-loop eye-in-hand visual servoing (seed 000 §4.3): a UR5 (or a free-flying camera)
-//! carries the camera, the planar scene is rendered from the camera's pose, a controller picks
+//! carries the camera, the scene (a planar photograph or a mesh) is rendered from the camera's pose, a controller picks
 //! the camera twist every step, and each episode is measured and logged (MCAP, Foxglove schemas).
 //! Plain Rust; the Python bindings live in `fusionservo-py`.
 
@@ -9,5 +9,6 @@ pub mod controller;
 pub mod episode;
 pub mod mcap_log;
 pub mod robot;
+pub mod scene_view;
 pub mod servo_loop;
 pub mod ur5;

@@ -8,7 +8,7 @@ use crate::robot::{Robot, RobotStop};
 use fusionservo_core::saturation::{saturate, DEFAULT_V_MAX, DEFAULT_W_MAX};
 use fusionservo_core::se3::{inverse, rotation, translation};
 use fusionservo_core::{so3, Mat4, Vec6};
-use fusionservo_vision::planar_scene::PlanarScene;
+use crate::scene_view::SceneView;
 use std::path::{Path, PathBuf};
 
 /// Loop parameters; defaults are ViSP's camera simulator's (40 ms, 1 m/s, π/2 rad/s).
@@ -99,7 +99,7 @@ fn pose_errors(w_t_c: &Mat4, desired: &Mat4) -> (f64, f64) {
 
 /// Runs one episode: `robot` starts where it is and servos towards `desired_pose`.
 pub fn run_episode(
-    scene: &PlanarScene,
+    scene: &dyn SceneView,
     robot: &mut dyn Robot,
     controller: &mut dyn Controller,
     desired_pose: &Mat4,
@@ -111,7 +111,8 @@ pub fn run_episode(
     let mut desired_image = vec![0u8; scene.view_len()];
     scene.render(desired_pose, &mut desired_image).map_err(|e| format!("desired pose: {e}"))?;
     let mut image = vec![0u8; scene.view_len()];
-    scene.render(&robot.camera_pose(), &mut image).map_err(|e| format!("start pose: {e}"))?;
+    let mut depth = vec![0f32; w * h];
+    let has_depth = scene.render_depth(&robot.camera_pose(), &mut image, &mut depth).map_err(|e| format!("start pose: {e}"))?;
     let initial_image = image.clone();
 
     let record = |step: usize, pose: Mat4, commanded: Vec6, applied: Vec6, image: &[u8], q: Option<[f64; 6]>, qd| {
@@ -131,7 +132,7 @@ pub fn run_episode(
     };
     let mut records = vec![record(0, robot.camera_pose(), Vec6::zeros(), Vec6::zeros(), &image, robot.joints(), None)];
     if let Some(s) = sink.as_deref_mut() {
-        s.record(&records[0], &image, w, h)?;
+        s.record(&records[0], &image, has_depth.then_some(&depth[..]), w, h)?;
     }
     let initial_error = records[0].translation_error.max(1e-9);
     let (mut stop, mut detail) = (StopReason::MaxSteps, String::new());
@@ -173,13 +174,13 @@ pub fn run_episode(
                 break;
             }
         };
-        if let Err(e) = scene.render(&robot.camera_pose(), &mut image) {
+        if let Err(e) = scene.render_depth(&robot.camera_pose(), &mut image, &mut depth) {
             (stop, detail) = (StopReason::LostView, e.to_string());
             break;
         }
         let r = record(step, robot.camera_pose(), commanded, applied, &image, robot.joints(), qd);
         if let Some(s) = sink.as_deref_mut() {
-            s.record(&r, &image, w, h)?;
+            s.record(&r, &image, has_depth.then_some(&depth[..]), w, h)?;
         }
         let converged = applied.norm() < config.converge_twist && r.pixel_mse < config.converge_pixel_mse;
         let diverged = config.diverge_factor.is_some_and(|f| r.translation_error > f * initial_error);
@@ -220,7 +221,7 @@ pub struct McapLog<'a> {
 /// [`run_episode`], logged to an MCAP file (frames `world` and `camera`) when `log` is given;
 /// returns the episode and the log's final path.
 pub fn run_logged_episode(
-    scene: &PlanarScene,
+    scene: &dyn SceneView,
     robot: &mut dyn Robot,
     controller: &mut dyn Controller,
     desired_pose: &Mat4,
@@ -243,6 +244,7 @@ pub fn run_logged_episode(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use fusionservo_vision::planar_scene::PlanarScene;
     use crate::controller::{PoseController, PoseLaw};
     use crate::robot::{FreeCamera, Ur5Arm, Ur5Config};
     use fusionservo_core::se3::pose_to_matrix;

@@ -75,10 +75,12 @@ def _maps(args: argparse.Namespace) -> int:
 
 
 def _servo(args: argparse.Namespace) -> int:
+    from ..data.mesh_scene import MeshScene, is_mesh_spec
     from ..data.scene import Scene
     from ..loop.servo import LoopSettings, load_controller, run_servo
 
-    scene = Scene.load(args.scene, args.size, args.pose, args.fov)
+    # A mesh scene brings its own camera and reference pose: --pose and --fov are the photographs'.
+    scene = MeshScene.load(args.scene, args.size) if is_mesh_spec(args.scene) else Scene.load(args.scene, args.size, args.pose, args.fov)
     controllers = [load_controller(c, scene, args.map_smoothing, args.antisymmetric) for c in args.controller]
     settings = LoopSettings(robot=args.robot, dt=args.dt, max_steps=args.max_steps)
     summary = run_servo(scene, controllers, args.out, episodes=args.episodes, seed=args.seed, scenario=args.scenario,
@@ -164,7 +166,9 @@ def build_parser() -> argparse.ArgumentParser:
     from ..loop.servo import STARTS
 
     sv = sub.add_parser("servo", help="closed-loop servoing episodes on a UR5 or a free camera, with logs and plots")
-    sv.add_argument("--scene", default=DEFAULT_SCENE, help=f"builtin:NAME or an image file (default {DEFAULT_SCENE})")
+    sv.add_argument("--scene", default=DEFAULT_SCENE,
+                    help=f"builtin:NAME or an image file (a plane), or a mesh scene: rgbd:motorcycle or an RGB-D capture "
+                         f"PATH.npz (rgb, depth, K), seen through its own camera (default {DEFAULT_SCENE})")
     sv.add_argument("--pose", type=lambda t: _floats(t, 6, "--pose"), default=DEFAULT_POSE,
                     help="desired (reference) camera pose x,y,z,φ,θ,ψ (default 0,0,0.746,π,0,0)")
     sv.add_argument("--size", type=int, default=DEFAULT_SIZE, help="image side in px (default 227)")

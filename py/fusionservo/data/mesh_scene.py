@@ -9,12 +9,13 @@ Sources:
 - an RGB-D capture (:meth:`MeshScene.from_rgbd`): every ``step``-th pixel back-projected with its
   depth (``X = Z·K⁻¹(u, v, 1)``) to a vertex, textured by the full-resolution image; grid cells
   whose depths are unknown or jump by more than ``max_jump`` (relative) are dropped, so no
-  triangle bridges a foreground edge and the background behind it. The capture's camera frame
-  is the world frame, so its reference pose is the identity;
+  triangle bridges a foreground edge and the background behind it. The capture's camera is the
+  scene's reference camera, placed at a world pose the UR5 reaches (the mesh moves with it);
 - a file ``PATH.npz`` with ``rgb`` (H×W×3 uint8), ``depth`` (H×W metres; NaN or 0 = unknown)
   and ``K`` (3×3 pixels) (:meth:`MeshScene.load`);
-- ``builtin:motorcycle``: the Middlebury 2014 "Motorcycle" stereo pair scikit-image ships, at a
-  quarter of its 2964×2000 resolution (:func:`motorcycle`, :func:`motorcycle_capture`);
+- ``rgbd:motorcycle``: the Middlebury 2014 "Motorcycle" stereo pair scikit-image ships, at a
+  quarter of its 2964×2000 resolution (:func:`motorcycle`, :func:`motorcycle_capture`) —
+  ``builtin:motorcycle`` remains its left image as a planar photograph;
 - a planar :class:`~fusionservo.data.scene.Scene` as two triangles (:meth:`MeshScene.from_planar`),
   to compare the two renderers.
 """
@@ -29,12 +30,16 @@ import numpy as np
 from .. import _core
 from .. import geometry as g
 from .._io import as_float_array, batch, check_rgb
+from .scene import DEFAULT_POSE
 
 #: Middlebury 2014 "Motorcycle" calibration (calib.txt) at its full 2964×2000 resolution.
 MOTORCYCLE_FULL = {"f": 3979.911, "cx0": 1244.772, "cx1": 1369.115, "cy": 1019.507, "baseline_m": 0.193001,
                    "doffs": 124.343, "width": 2964, "height": 2000}
 #: Relative depth step across one grid cell above which a capture's cell is not meshed.
 DEFAULT_MAX_JUMP = 0.05
+#: The scene spec of the Middlebury motorcycle as a mesh (``builtin:motorcycle`` is its left view
+#: as a planar photograph, :data:`~fusionservo.data.scene.BUILTIN_SCENES`).
+MOTORCYCLE_SPEC = "rgbd:motorcycle"
 DEFAULT_NEAR = 0.01
 
 
@@ -73,16 +78,20 @@ class MeshScene:
         if pose.shape != (6,):
             raise ValueError(f"reference_pose must be (x, y, z, φ, θ, ψ), got shape {pose.shape}")
         self.name, self.objects, self.K, self.size = name, list(objects), K, (h, w)
-        self.reference_pose = pose
-        light = None if light_direction is None else [float(v) for v in light_direction]
+        self.reference_pose, self.fill, self.near, self.ambient = pose, tuple(int(c) for c in fill), float(near), float(ambient)
+        self.light_direction = None if light_direction is None else tuple(float(v) for v in light_direction)
         self._core = _core.MeshScene([(o.mesh, np.ascontiguousarray(o.pose, np.float64), int(o.id)) for o in self.objects],
-                                     [int(c) for c in fill], float(near), light, float(ambient))
+                                     list(self.fill), self.near, self.light_direction, self.ambient)
+        self._view = None
         _core.render_mesh(self._core, np.ascontiguousarray(K), w, h, np.zeros((0, 16)))  # validates K and size now
 
     @classmethod
     def from_rgbd(cls, name: str, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, step: int = 1,
-                  max_jump: float = DEFAULT_MAX_JUMP, fill=(0, 0, 0), near: float = DEFAULT_NEAR) -> "MeshScene":
-        """The mesh of one RGB-D capture (module docstring), seen through the capture's own camera."""
+                  max_jump: float = DEFAULT_MAX_JUMP, fill=(0, 0, 0), near: float = DEFAULT_NEAR,
+                  reference_pose=DEFAULT_POSE) -> "MeshScene":
+        """The mesh of one RGB-D capture (module docstring), seen through the capture's own camera,
+        which is placed at ``reference_pose`` in the world (default: the planar scenes' reference
+        camera, 0.746 m above the robot's table looking down, which the UR5 reaches)."""
         rgb = check_rgb(rgb, "rgb")
         depth = np.asarray(depth, np.float64)
         if depth.shape != rgb.shape[:2]:
@@ -93,7 +102,8 @@ class MeshScene:
             raise ValueError(f"max_jump must be > 0, got {max_jump}")
         positions, texcoords, triangles = grid_mesh(depth, as_float_array(K, "K"), int(step), float(max_jump))
         mesh = _core.Mesh(positions, texcoords, triangles, np.ascontiguousarray(rgb))
-        return cls(name, [MeshObject(mesh, np.eye(4), 1)], K, rgb.shape[:2], fill=fill, near=near)
+        pose = g.pose_to_matrix(as_float_array(reference_pose, "reference_pose"))
+        return cls(name, [MeshObject(mesh, pose, 1)], K, rgb.shape[:2], reference_pose, fill=fill, near=near)
 
     @classmethod
     def from_planar(cls, scene) -> "MeshScene":
@@ -113,22 +123,55 @@ class MeshScene:
                    scene.fill)
 
     @classmethod
-    def load(cls, spec: str, step: int = 1, max_jump: float = DEFAULT_MAX_JUMP) -> "MeshScene":
-        """``builtin:motorcycle`` or an RGB-D capture ``PATH.npz`` (module docstring)."""
-        if spec == "builtin:motorcycle":
-            return motorcycle(step, max_jump)[0]
-        path = Path(spec)
-        if path.suffix != ".npz":
-            raise ValueError(f"a mesh scene is builtin:motorcycle or an RGB-D capture PATH.npz, got {spec!r}")
-        if not path.is_file():
-            raise FileNotFoundError(f"no RGB-D capture at {path}")
-        with np.load(path) as f:
-            missing = [k for k in ("rgb", "depth", "K") if k not in f.files]
-            if missing:
-                raise ValueError(f"{path} lacks {missing}; an RGB-D capture holds rgb (H×W×3 uint8), depth (H×W m) and K (3×3)")
-            rgb, depth, K = f["rgb"], f["depth"].astype(np.float64), f["K"]
-        depth = np.where(depth > 0, depth, np.nan)  # 0 marks unknown depth, as depth cameras write it
-        return cls.from_rgbd(str(path), rgb, depth, K, step, max_jump)
+    def load(cls, spec: str, size: int | tuple[int, int] | None = None, step: int | None = None,
+             max_jump: float = DEFAULT_MAX_JUMP) -> "MeshScene":
+        """``rgbd:motorcycle`` or an RGB-D capture ``PATH.npz`` (module docstring), seen at ``size``
+        (``None``: the capture's own; otherwise :meth:`at_size`). ``step``: the mesh's grid step
+        in capture pixels; ``None`` picks the one whose cells span about two pixels at ``size``."""
+        if not is_mesh_spec(spec):
+            raise ValueError(f"a mesh scene is {MOTORCYCLE_SPEC} or an RGB-D capture PATH.npz, got {spec!r}")
+        if spec == MOTORCYCLE_SPEC:
+            cap = motorcycle_capture()
+            rgb, depth, K, name = cap.left, cap.depth, cap.K_left, spec
+        else:
+            path = Path(spec)
+            if not path.is_file():
+                raise FileNotFoundError(f"no RGB-D capture at {path}")
+            with np.load(path) as f:
+                missing = [k for k in ("rgb", "depth", "K") if k not in f.files]
+                if missing:
+                    raise ValueError(f"{path} lacks {missing}; an RGB-D capture holds rgb (H×W×3 uint8), depth (H×W m) and K (3×3)")
+                rgb, depth, K = f["rgb"], f["depth"].astype(np.float64), f["K"]
+            depth = np.where(depth > 0, depth, np.nan)  # 0 marks unknown depth, as depth cameras write it
+            name = str(path)
+        target = None if size is None else _size(size)
+        if step is None:
+            scale = 1.0 if target is None else max(target[0] / rgb.shape[0], target[1] / rgb.shape[1])  # at_size's
+            step = max(1, int(2 / max(scale, 1e-9)))
+        scene = cls.from_rgbd(name, rgb, depth, K, step, max_jump)
+        return scene if target is None or target == scene.size else scene.at_size(target)
+
+    def at_size(self, size: int | tuple[int, int]) -> "MeshScene":
+        """The same meshes through the camera cropped to ``size``'s aspect ratio about the image
+        centre and scaled to ``size`` (as :func:`~fusionservo.data.scene.fit_to_size` crops and
+        resizes a photograph): ``f' = s·f``, ``c' = (c − offset + ½)·s − ½``."""
+        h, w = _size(size)
+        H, W = self.size
+        s = max(h / H, w / W)  # the crop keeps the larger share of the image that fits
+        x0, y0 = (W - w / s) / 2, (H - h / s) / 2
+        K = self.K.copy()
+        K[0, 0], K[0, 1], K[1, 1] = K[0, 0] * s, K[0, 1] * s, K[1, 1] * s
+        K[0, 2], K[1, 2] = (K[0, 2] - x0 + 0.5) * s - 0.5, (K[1, 2] - y0 + 0.5) * s - 0.5
+        return MeshScene(self.name, self.objects, K, (h, w), self.reference_pose, self.fill, self.near,
+                         self.light_direction, self.ambient)
+
+    def core_args(self) -> "_core.MeshView":
+        """The scene as the servo loop takes it: a ``_core.MeshView`` built once, then reused."""
+        if self._view is None:
+            h, w = self.size
+            self._view = _core.MeshView(self._core, np.ascontiguousarray(self.K), w, h,
+                                        np.ascontiguousarray(g.pose_to_matrix(self.reference_pose), np.float64))
+        return self._view
 
     def render_rgbd(self, poses: np.ndarray, K: np.ndarray | None = None) -> RGBD:
         """Views from world-frame camera poses ``(..., 6)`` or ``(..., 4, 4)``, rendered in Rust on
@@ -145,6 +188,18 @@ class MeshScene:
     def render(self, poses: np.ndarray) -> np.ndarray:
         """RGB views ``(..., H, W, 3)`` uint8, as :meth:`Scene.render <fusionservo.data.scene.Scene.render>`."""
         return self.render_rgbd(poses).rgb
+
+
+def is_mesh_spec(spec: str) -> bool:
+    """Whether ``spec`` names a mesh scene (``rgbd:motorcycle`` or ``PATH.npz``) rather than a photograph."""
+    return spec == MOTORCYCLE_SPEC or spec.endswith(".npz")
+
+
+def _size(size: int | tuple[int, int]) -> tuple[int, int]:
+    h, w = (size, size) if isinstance(size, (int, np.integer)) else size
+    if int(h) < 1 or int(w) < 1:
+        raise ValueError(f"size must be ≥ 1 px per side, got {size}")
+    return int(h), int(w)
 
 
 def grid_mesh(depth: np.ndarray, K: np.ndarray, step: int, max_jump: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -181,7 +236,7 @@ def _grid(n: int, step: int) -> np.ndarray:
 class StereoCapture:
     """A rectified stereo pair with the left view's depth: ``left``, ``right`` H×W×3 uint8,
     ``depth`` H×W metres (NaN unknown), intrinsics ``K_left``, ``K_right`` and the right camera's
-    pose ``right_pose`` (4×4) in the left camera's frame."""
+    pose ``right_pose`` (4×4) in the left camera's frame (in the world: ``wTc_left · right_pose``)."""
 
     left: np.ndarray
     right: np.ndarray
@@ -213,7 +268,7 @@ def motorcycle_capture() -> StereoCapture:
 
 
 def motorcycle(step: int = 1, max_jump: float = DEFAULT_MAX_JUMP) -> tuple[MeshScene, StereoCapture]:
-    """``builtin:motorcycle``: the left view of :func:`motorcycle_capture` as a mesh scene (every
+    """``rgbd:motorcycle``: the left view of :func:`motorcycle_capture` as a mesh scene (every
     ``step``-th pixel a vertex), with the capture it was built from."""
     cap = motorcycle_capture()
-    return MeshScene.from_rgbd("builtin:motorcycle", cap.left, cap.depth, cap.K_left, step, max_jump), cap
+    return MeshScene.from_rgbd(MOTORCYCLE_SPEC, cap.left, cap.depth, cap.K_left, step, max_jump), cap

@@ -58,12 +58,19 @@ def plane_depth(K: np.ndarray, shape: tuple[int, int], normal: np.ndarray, dista
 
 
 def scene_depth(scene, pose: np.ndarray | None = None) -> np.ndarray:
-    """Depth map of ``scene``'s plane seen from the world-frame camera ``pose`` (default: the reference pose).
+    """Depth map of ``scene`` seen from the world-frame camera ``pose`` (default: the reference pose).
 
-    With ``wTc = (R, p)`` the world plane ``n_wᵀX = d_w`` is ``(Rᵀn_w)ᵀX = d_w − n_wᵀp`` in camera coordinates.
+    A planar scene: with ``wTc = (R, p)`` the world plane ``n_wᵀX = d_w`` is ``(Rᵀn_w)ᵀX = d_w − n_wᵀp``
+    in camera coordinates. A mesh scene: its rendered depth, pixels that see nothing given the
+    median depth (their grey level is the constant fill, so they add no gradient but the silhouette's).
     """
     from .. import geometry as g
 
+    if hasattr(scene, "render_rgbd"):
+        z = scene.render_rgbd(scene.reference_pose if pose is None else pose).depth.astype(np.float64)
+        if not np.isfinite(z).any():
+            raise ValueError("the mesh scene shows nothing from this pose: no depth for the photometric servo")
+        return np.where(np.isfinite(z), z, np.nanmedian(z))
     t = g.pose_to_matrix(scene.reference_pose if pose is None else pose)
     rot, p = t[:3, :3], t[:3, 3]
     return plane_depth(scene.K, scene.size, rot.T @ scene.plane_normal, scene.plane_distance - scene.plane_normal @ p)

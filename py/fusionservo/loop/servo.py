@@ -420,6 +420,8 @@ def run_servo(
             raise ValueError(f"episodes must be an integer ≥ 1 (start poses of the {scenario} scenario), got {episodes}")
         starts = g.pose_to_matrix(start_poses(scene, episodes, seed, STARTS[scenario]))
     elif isinstance(SCENARIOS.get(scenario), VispScenario):
+        if not isinstance(scene, Scene):
+            raise ValueError(f"scenario {scenario!r} re-anchors a planar scene on ViSP's object plane; {scene.name} is a mesh scene")
         visp = SCENARIOS[scenario]
         initial, desired = visp.poses()
         # ViSP's object plane z = 0 seen by the desired camera: the scene is re-anchored there.

@@ -5,6 +5,7 @@
 //! | topic                 | schema                       | when                                           |
 //! |-----------------------|------------------------------|------------------------------------------------|
 //! | `/camera/image`       | `foxglove.RawImage` (`rgb8`) | every `image_every`-th step (step 0 always)    |
+//! | `/camera/depth`       | `foxglove.RawImage` (`32FC1`, metres, NaN = none) | with each image, when the scene has depth |
 //! | `/camera/pose`        | `foxglove.PoseInFrame`       | every step, world frame                        |
 //! | `/tf`                 | `foxglove.FrameTransform`    | world→camera every step; world→desired at t = 0 |
 //! | `/servo/twist`        | `fusionservo.ServoTwist`     | every step                                     |
@@ -35,6 +36,8 @@ struct Topic {
 
 const IMAGE: Topic =
     Topic { name: "/camera/image", schema_name: "foxglove.RawImage", schema: include_str!("../../schemas/RawImage.json") };
+const DEPTH: Topic =
+    Topic { name: "/camera/depth", schema_name: "foxglove.RawImage", schema: include_str!("../../schemas/RawImage.json") };
 const POSE: Topic = Topic {
     name: "/camera/pose",
     schema_name: "foxglove.PoseInFrame",
@@ -63,7 +66,7 @@ const SUMMARY: Topic = Topic {
     schema: include_str!("../../schemas/EpisodeSummary.json"),
 };
 
-const TOPICS: [&Topic; 7] = [&IMAGE, &POSE, &TF, &TWIST, &ERRORS, &JOINTS, &SUMMARY];
+const TOPICS: [&Topic; 8] = [&IMAGE, &DEPTH, &POSE, &TF, &TWIST, &ERRORS, &JOINTS, &SUMMARY];
 
 /// The file stem of a controller's episode logs (`<stem>_<index>.mcap`): characters other than
 /// letters, digits, `-`, `_` and `.` become `_`, only the last 120 are kept, and leading `.` / `_`
@@ -79,7 +82,13 @@ pub fn log_file_stem(controller: &str) -> String {
 
 /// Every schema an episode file uses, as `(schema name, JSON Schema text)`.
 pub fn episode_json_schemas() -> Vec<(&'static str, &'static str)> {
-    TOPICS.iter().map(|t| (t.schema_name, t.schema)).collect()
+    let mut schemas: Vec<(&'static str, &'static str)> = Vec::new();
+    for t in TOPICS {
+        if !schemas.iter().any(|(name, _)| *name == t.schema_name) {
+            schemas.push((t.schema_name, t.schema)); // the image and the depth share RawImage
+        }
+    }
+    schemas
 }
 
 /// What an episode file records about its episode besides the steps.
@@ -196,7 +205,7 @@ mod tests {
         let mut writer = McapEpisodeWriter::create(&path, &meta(image_every)).expect("create");
         let records: Vec<StepRecord> = (0..steps).map(|i| step(i, joints)).collect();
         for r in &records {
-            writer.record(r, &image(r.step, W, H), W, H).expect("record");
+            writer.record(r, &image(r.step, W, H), None, W, H).expect("record");
         }
         let done = writer.finish(&metrics(&records, StopReason::MaxSteps)).expect("finish");
         assert_eq!(done, path);
@@ -381,12 +390,35 @@ mod tests {
     }
 
     #[test]
+    fn mcap_depth_is_logged_as_32fc1_with_each_image() {
+        let path = temp_path("depth");
+        let mut writer = McapEpisodeWriter::create(&path, &meta(2)).unwrap();
+        let records: Vec<StepRecord> = (0..3).map(|i| step(i, false)).collect();
+        let depth = |i: usize| -> Vec<f32> { (0..W * H).map(|k| if k == 5 { f32::NAN } else { 0.5 + (i * k) as f32 * 1e-3 }).collect() };
+        for r in &records {
+            writer.record(r, &image(r.step, W, H), Some(&depth(r.step)), W, H).unwrap();
+        }
+        assert!(writer.record(&step(3, false), &image(3, W, H), Some(&depth(3)[1..]), W, H).unwrap_err().contains("depth has"));
+        writer.finish(&metrics(&records, StopReason::MaxSteps)).unwrap();
+        let (messages, _) = read_back(&path);
+        let topics = by_topic(&messages);
+        assert_eq!(topics["/camera/depth"].len(), 2, "steps 0 and 2, as the images");
+        let d = &topics["/camera/depth"][1].json;
+        assert_eq!((d["encoding"].as_str(), d["step"].as_u64(), d["width"].as_u64()), (Some("32FC1"), Some(4 * W as u64), Some(W as u64)));
+        let bytes = base64::engine::general_purpose::STANDARD.decode(d["data"].as_str().unwrap()).unwrap();
+        let back: Vec<f32> = bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        assert!(back[5].is_nan());
+        assert!(back.iter().zip(depth(2)).enumerate().all(|(k, (a, b))| k == 5 || *a == b));
+        std::fs::remove_file(&path).unwrap();
+    }
+
+    #[test]
     fn mcap_non_finite_command_is_logged_as_null() {
         let path = temp_path("nan-command");
         let mut writer = McapEpisodeWriter::create(&path, &meta(1)).unwrap();
         let mut bad = step(0, false);
         bad.commanded_twist[0] = f64::NAN;
-        writer.record(&bad, &image(0, W, H), W, H).unwrap();
+        writer.record(&bad, &image(0, W, H), None, W, H).unwrap();
         writer.finish(&metrics(&[bad], StopReason::InvalidCommand)).unwrap();
         let (messages, _) = read_back(&path);
         let twist = messages.iter().find(|m| m.topic == "/servo/twist").unwrap();
@@ -398,7 +430,7 @@ mod tests {
     fn mcap_writer_dropped_without_finish_leaves_no_final_file() {
         let path = temp_path("dropped");
         let mut writer = McapEpisodeWriter::create(&path, &meta(1)).unwrap();
-        writer.record(&step(0, true), &image(0, W, H), W, H).unwrap();
+        writer.record(&step(0, true), &image(0, W, H), None, W, H).unwrap();
         drop(writer);
         assert!(!path.exists());
         let partial = path.with_extension("mcap.partial");
@@ -412,14 +444,14 @@ mod tests {
         let err = McapEpisodeWriter::create(&path, &meta(0)).err().unwrap();
         assert!(err.contains("image_every"), "{err}");
         let mut writer = McapEpisodeWriter::create(&path, &meta(1)).unwrap();
-        let err = writer.record(&step(0, false), &image(0, W, H)[1..], W, H).unwrap_err();
+        let err = writer.record(&step(0, false), &image(0, W, H)[1..], None, W, H).unwrap_err();
         assert!(err.contains("8×6×3"), "{err}");
-        writer.record(&step(1, false), &image(1, W, H), W, H).unwrap();
-        let err = writer.record(&step(1, false), &image(1, W, H), W, H).unwrap_err();
+        writer.record(&step(1, false), &image(1, W, H), None, W, H).unwrap();
+        let err = writer.record(&step(1, false), &image(1, W, H), None, W, H).unwrap_err();
         assert!(err.contains("increasing"), "{err}");
         let mut lost = step(2, false);
         lost.camera_pose[(0, 3)] = f64::INFINITY;
-        let err = writer.record(&lost, &image(2, W, H), W, H).unwrap_err();
+        let err = writer.record(&lost, &image(2, W, H), None, W, H).unwrap_err();
         assert!(err.contains("non-finite"), "{err}");
         drop(writer);
         std::fs::remove_file(path.with_extension("mcap.partial")).unwrap();
@@ -433,7 +465,7 @@ mod tests {
         let mut writer = McapEpisodeWriter::create(&path, &meta(1)).unwrap();
         let records: Vec<StepRecord> = (0..2).map(|i| step(i, false)).collect();
         for r in &records {
-            writer.record(r, &image(r.step, W, H), W, H).unwrap();
+            writer.record(r, &image(r.step, W, H), None, W, H).unwrap();
         }
         writer.finish(&metrics(&records, StopReason::Diverged)).unwrap();
         let (messages, _) = read_back(&path);

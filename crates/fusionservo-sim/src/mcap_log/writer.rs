@@ -13,7 +13,7 @@ use super::messages::{
     EpisodeSummary, FrameTransform, JointStates, Pose, PoseInFrame, RawImage, ServoErrors, ServoTwist, Time, Twist,
     UR5_JOINT_NAMES,
 };
-use super::{finite_pose, EpisodeMeta, Topic, ERRORS, IMAGE, JOINTS, METADATA_NAME, POSE, SUMMARY, TF, TWIST};
+use super::{finite_pose, EpisodeMeta, Topic, DEPTH, ERRORS, IMAGE, JOINTS, METADATA_NAME, POSE, SUMMARY, TF, TWIST};
 use crate::episode::{EpisodeMetrics, StepRecord, StepSink};
 
 /// The MCAP writer plus what every JSON message write needs.
@@ -76,6 +76,7 @@ pub struct McapEpisodeWriter {
     out: JsonOut,
     channels: Channels,
     joints: Option<Channel>,
+    depth: Option<Channel>,
     meta: EpisodeMeta,
     path: PathBuf,
     /// Base64 buffer reused across images.
@@ -117,6 +118,7 @@ impl McapEpisodeWriter {
             out,
             channels,
             joints: None,
+            depth: None,
             meta: meta.clone(),
             path: path.to_path_buf(),
             base64: String::new(),
@@ -198,12 +200,14 @@ impl McapEpisodeWriter {
         }
     }
 
-    fn joint_channel(&mut self) -> Result<Channel, String> {
-        match self.joints {
+    /// The channel of `topic` held in `slot`, added to the file when first needed (joint states
+    /// and depth exist only for some robots and scenes).
+    fn lazy_channel(out: &mut JsonOut, slot: &mut Option<Channel>, topic: &Topic) -> Result<Channel, String> {
+        match *slot {
             Some(channel) => Ok(channel),
             None => {
-                let channel = self.out.add_channel(&JOINTS)?;
-                self.joints = Some(channel);
+                let channel = out.add_channel(topic)?;
+                *slot = Some(channel);
                 Ok(channel)
             }
         }
@@ -211,7 +215,7 @@ impl McapEpisodeWriter {
 }
 
 impl StepSink for McapEpisodeWriter {
-    fn record(&mut self, step: &StepRecord, image: &[u8], width: usize, height: usize) -> Result<(), String> {
+    fn record(&mut self, step: &StepRecord, image: &[u8], depth: Option<&[f32]>, width: usize, height: usize) -> Result<(), String> {
         let time_ns = self.step_time_ns(step)?;
         finite_pose(&step.camera_pose, &format!("the camera pose of step {}", step.step))?;
         let errors = [step.translation_error, step.rotation_error, step.pixel_mse];
@@ -229,6 +233,9 @@ impl StepSink for McapEpisodeWriter {
                 image.len()
             ));
         }
+        if let Some(depth) = depth.filter(|d| d.len() != width * height) {
+            return Err(format!("step {} depth has {} values; expected {width}×{height}", step.step, depth.len()));
+        }
         let timestamp = Time::from_ns(time_ns);
         let meta = &self.meta;
         if step.step.is_multiple_of(meta.image_every) {
@@ -244,6 +251,22 @@ impl StepSink for McapEpisodeWriter {
                 data: &self.base64,
             };
             self.out.write(self.channels.image, time_ns, &message)?;
+            if let Some(depth) = depth {
+                let bytes: Vec<u8> = depth.iter().flat_map(|z| z.to_le_bytes()).collect();
+                self.base64.clear();
+                base64::engine::general_purpose::STANDARD.encode_string(&bytes, &mut self.base64);
+                let message = RawImage {
+                    timestamp,
+                    frame_id: &meta.frame_id_camera,
+                    width,
+                    height,
+                    encoding: "32FC1",
+                    step: width * 4,
+                    data: &self.base64,
+                };
+                let channel = Self::lazy_channel(&mut self.out, &mut self.depth, &DEPTH)?;
+                self.out.write(channel, time_ns, &message)?;
+            }
         }
         let pose = Pose::from_matrix(&step.camera_pose);
         self.out.write(self.channels.pose, time_ns, &PoseInFrame { timestamp, frame_id: &meta.frame_id_world, pose })?;
@@ -266,7 +289,7 @@ impl StepSink for McapEpisodeWriter {
         };
         self.out.write(self.channels.errors, time_ns, &errors)?;
         if let Some(positions) = &step.joints {
-            let channel = self.joint_channel()?;
+            let channel = Self::lazy_channel(&mut self.out, &mut self.joints, &JOINTS)?;
             let states = JointStates {
                 timestamp,
                 step: step.step,
