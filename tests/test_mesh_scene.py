@@ -190,3 +190,29 @@ def test_the_servo_loop_runs_on_a_mesh_scene_and_logs_its_depth(tmp_path):
     rendered = scene.render_rgbd(r.poses[-1]).depth
     np.testing.assert_array_equal(np.isnan(logged), np.isnan(rendered))
     np.testing.assert_array_equal(logged[~np.isnan(logged)], rendered[~np.isnan(rendered)])
+
+
+def test_a_dataset_generated_from_a_capture_rebuilds_its_mesh_scene(tmp_path):
+    import pickle
+
+    from fusionservo.data.dataset import generate, load
+    from fusionservo.data.fresh_pairs import FreshPairs
+    from fusionservo.data.sampler import PoseSampler
+
+    rgb, depth, K = step_capture()
+    np.savez(tmp_path / "cap.npz", rgb=rgb, depth=np.nan_to_num(depth), K=K)
+    scene = MeshScene.load(str(tmp_path / "cap.npz"), size=(32, 32))
+    ds = generate(tmp_path / "ds", scene, n=6, progress=False)
+    assert ds.meta["mesh"]["spec"] == str(tmp_path / "cap.npz") and ds.meta["plane"] is None
+    again = ds.scene()
+    assert isinstance(again, MeshScene) and again.size == (32, 32)
+    np.testing.assert_array_equal(again.render(ds.poses), ds.images)
+    np.testing.assert_array_equal(load(tmp_path / "ds").images[0], scene.render(ds.poses[0]))
+    # Worker processes get the scene by pickle: rebuilt from its spec, it renders the same.
+    np.testing.assert_array_equal(pickle.loads(pickle.dumps(scene)).render(ds.poses), ds.images)
+    pairs = FreshPairs(scene, PoseSampler(), 4, seed=0, epoch=0, lam=0.25, chunk=4)
+    x, _ = pairs[1]
+    assert x.shape == (6, 32, 32)
+    np.testing.assert_array_equal((x[3:6] * 255).round().byte().numpy(), scene.render(pairs.current[1]).transpose(2, 0, 1))
+    with pytest.raises(ValueError, match="built in code"):
+        generate(tmp_path / "ds2", MeshScene.from_rgbd("c", rgb, depth, K), n=4, progress=False)

@@ -34,9 +34,11 @@ def _generate(args: argparse.Namespace) -> int:
     from ..data.scene import Scene
 
     deg = math.pi / 180
+    from ..data.mesh_scene import MeshScene, is_mesh_spec
+
     check_resources(args.n, args.size)  # memory, before the photograph is resized to --size
-    scene = Scene.load(args.scene, args.size, args.pose, args.fov,
-                       kmeans={"k": args.kmeans_k, "seed": args.kmeans_seed, "max_iter": 50})
+    scene = MeshScene.load(args.scene, args.size) if is_mesh_spec(args.scene) else \
+        Scene.load(args.scene, args.size, args.pose, args.fov, kmeans={"k": args.kmeans_k, "seed": args.kmeans_seed, "max_iter": 50})
     sampler = PoseSampler(
         sigma=(args.sigma_t,) * 3 + (args.sigma_rxy * deg, args.sigma_rxy * deg, args.sigma_rz * deg),
         bounds=(args.bound_xy, args.bound_xy, args.bound_z) + (args.bound_r * deg,) * 3,
@@ -121,7 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     gen = sub.add_parser("generate", help="render the synthetic dataset of seed 000 §3 from one photograph")
     gen.add_argument("--scene", default=DEFAULT_SCENE,
-                     help=f"builtin:NAME ({', '.join(BUILTIN_SCENES)}) or an image file (default {DEFAULT_SCENE})")
+                     help=f"builtin:NAME ({', '.join(BUILTIN_SCENES)}) or an image file (a plane), or a mesh scene: "
+                          f"rgbd:motorcycle or an RGB-D capture PATH.npz (default {DEFAULT_SCENE})")
     gen.add_argument("--pose", type=lambda t: _floats(t, 6, "--pose"), default=DEFAULT_POSE,
                      help="reference camera pose x,y,z,φ,θ,ψ in m and rad (default 0,0,0.746,π,0,0: looking straight down)")
     gen.add_argument("--n", type=int, default=600, help="number of images (default 600 → 359,400 pairs)")

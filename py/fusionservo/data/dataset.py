@@ -113,9 +113,14 @@ class Dataset:
         return g.label_velocity(self.poses[pairs[:, 1]], self.poses[pairs[:, 0]], self.lam if lam is None else lam)
 
     def scene(self) -> Scene:
-        """The scene the dataset was rendered from (reference image read back from disk)."""
+        """The scene the dataset was rendered from: a planar scene with its reference image read
+        back from disk, or a mesh scene rebuilt from its spec (``meta["mesh"]``)."""
         import cv2
 
+        if self.meta.get("mesh"):
+            from .mesh_scene import scene_from_mesh_description
+
+            return scene_from_mesh_description(self.meta)
         ref = cv2.cvtColor(cv2.imread(str(self.root / self.meta["files"]["reference"])), cv2.COLOR_BGR2RGB)
         return scene_from_description(ref, self.meta)
 

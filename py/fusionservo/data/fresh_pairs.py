@@ -46,6 +46,8 @@ def scenes_like(scene: Scene, photographs: Sequence[str] | None) -> list[Scene]:
 
     if photographs is None:
         return [scene]
+    if not isinstance(scene, Scene):
+        raise ValueError(f"fresh_scenes puts photographs on a planar scene's plane; {scene.name} is a mesh scene")
     return [Scene.from_image(spec, fit_to_size(load_image(spec), *scene.size), scene.K, scene.reference_pose,
                              (scene.plane_normal, scene.plane_distance), scene.kmeans) for spec in photographs]
 
@@ -61,7 +63,7 @@ class FreshPairs(TorchDataset):
         if input_size is not None and (isinstance(input_size, bool) or not isinstance(input_size, (int, np.integer))
                                        or input_size < 1):
             raise ValueError(f"input_size must be an integer ≥ 1 or None, got {input_size!r}")
-        scenes = [scene] if isinstance(scene, Scene) else list(scene)
+        scenes = [scene] if hasattr(scene, "render") else list(scene)  # a Scene or MeshScene, or a list
         if not scenes or any(s.size != scenes[0].size for s in scenes):
             raise ValueError(f"scenes must be one or more scenes of one image size, got sizes {[s.size for s in scenes]}")
         scales = np.asarray(scales, float)

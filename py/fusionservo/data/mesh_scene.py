@@ -83,6 +83,7 @@ class MeshScene:
         self._core = _core.MeshScene([(o.mesh, np.ascontiguousarray(o.pose, np.float64), int(o.id)) for o in self.objects],
                                      list(self.fill), self.near, self.light_direction, self.ambient)
         self._view = None
+        self._source: dict | None = None  # how load() built it, so that it can be rebuilt
         _core.render_mesh(self._core, np.ascontiguousarray(K), w, h, np.zeros((0, 16)))  # validates K and size now
 
     @classmethod
@@ -149,7 +150,9 @@ class MeshScene:
             scale = 1.0 if target is None else max(target[0] / rgb.shape[0], target[1] / rgb.shape[1])  # at_size's
             step = max(1, int(2 / max(scale, 1e-9)))
         scene = cls.from_rgbd(name, rgb, depth, K, step, max_jump)
-        return scene if target is None or target == scene.size else scene.at_size(target)
+        scene = scene if target is None or target == scene.size else scene.at_size(target)
+        scene._source = {"spec": spec, "size": list(scene.size), "step": int(step), "max_jump": float(max_jump)}
+        return scene
 
     def at_size(self, size: int | tuple[int, int]) -> "MeshScene":
         """The same meshes through the camera cropped to ``size``'s aspect ratio about the image
@@ -164,6 +167,27 @@ class MeshScene:
         K[0, 2], K[1, 2] = (K[0, 2] - x0 + 0.5) * s - 0.5, (K[1, 2] - y0 + 0.5) * s - 0.5
         return MeshScene(self.name, self.objects, K, (h, w), self.reference_pose, self.fill, self.near,
                          self.light_direction, self.ambient)
+
+    @property
+    def image(self) -> np.ndarray:
+        """The reference view, H×W×3 uint8 (a dataset's ``reference.png``)."""
+        return self.render(self.reference_pose)
+
+    def describe(self) -> dict:
+        """The scene as JSON-able values a dataset stores (:func:`scene_from_description` rebuilds
+        it): only a scene :meth:`load` built from a spec can be described."""
+        if self._source is None:
+            raise ValueError(f"mesh scene {self.name!r} was built in code; a dataset can store only one loaded "
+                             "from a spec (MeshScene.load: rgbd:motorcycle or PATH.npz)")
+        return {"scene": self.name, "image_size": list(self.size), "K": self.K.tolist(),
+                "reference_pose": self.reference_pose.tolist(), "plane": None, "mesh": dict(self._source),
+                "background": {"fill_rgb": list(self.fill)}}
+
+    def __reduce__(self):
+        # Worker processes (DAgger rollouts) rebuild a loaded scene from its spec.
+        self.describe()  # a scene built in code cannot travel: say so here, not in the worker
+        src = self._source
+        return (MeshScene.load, (src["spec"], tuple(src["size"]), src["step"], src["max_jump"]))
 
     def core_args(self) -> "_core.MeshView":
         """The scene as the servo loop takes it: a ``_core.MeshView`` built once, then reused."""
@@ -188,6 +212,12 @@ class MeshScene:
     def render(self, poses: np.ndarray) -> np.ndarray:
         """RGB views ``(..., H, W, 3)`` uint8, as :meth:`Scene.render <fusionservo.data.scene.Scene.render>`."""
         return self.render_rgbd(poses).rgb
+
+
+def scene_from_mesh_description(d: dict) -> MeshScene:
+    """Rebuilds a mesh scene from :meth:`MeshScene.describe`."""
+    m = d["mesh"]
+    return MeshScene.load(m["spec"], tuple(m["size"]), m["step"], m["max_jump"])
 
 
 def is_mesh_spec(spec: str) -> bool:
