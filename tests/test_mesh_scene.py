@@ -216,3 +216,20 @@ def test_a_dataset_generated_from_a_capture_rebuilds_its_mesh_scene(tmp_path):
     np.testing.assert_array_equal((x[3:6] * 255).round().byte().numpy(), scene.render(pairs.current[1]).transpose(2, 0, 1))
     with pytest.raises(ValueError, match="built in code"):
         generate(tmp_path / "ds2", MeshScene.from_rgbd("c", rgb, depth, K), n=4, progress=False)
+
+
+def test_a_policy_trains_and_rolls_out_on_a_mesh_scene(tmp_path):
+    from fusionservo.data.dataset import generate
+    from fusionservo.learn.dagger import dagger
+    from fusionservo.learn.train import train
+
+    rgb, depth, K = step_capture()
+    np.savez(tmp_path / "cap.npz", rgb=rgb, depth=np.nan_to_num(depth), K=K)
+    ds = generate(tmp_path / "ds", MeshScene.load(str(tmp_path / "cap.npz"), size=(32, 32)), n=8, progress=False)
+    cfg = {"data": str(ds.root), "preset": "servo", "arch": "ribeiro", "input_size": 32, "batch_size": 8, "epochs": 1,
+           "train_pairs_per_epoch": 16, "val_pairs": 8, "eval_pairs": 8, "norm_pairs": 16, "progress": False}
+    run = train({**cfg, "out": str(tmp_path / "run")})
+    # Two rollout processes: the scene travels to them by its spec.
+    tuned = dagger(run, tmp_path / "d1", starts=2, steps=6, every=2, epochs=1, pairs=8, progress=False, workers=2)
+    states = list((run / "dagger").glob("states_*.npz"))
+    assert len(states) == 1 and (tuned / "best.pt").is_file()
