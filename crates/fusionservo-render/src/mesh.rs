@@ -6,6 +6,7 @@ use std::sync::Arc;
 use fusionservo_core::se3::{check_rigid, inverse};
 use fusionservo_core::{Mat4, Vec3};
 
+use crate::camera::MAX_SIDE;
 use crate::error::RenderError;
 
 /// An RGB texture, `height × width × 3` bytes, sampled bilinearly with its edge texels repeated.
@@ -14,19 +15,28 @@ pub struct Texture {
     rgb: Vec<u8>,
     width: usize,
     height: usize,
+    /// The texels as f32 with one more column and row repeating the last ones, so that every
+    /// bilinear sample reads a 2×2 block without edge branches.
+    padded: Vec<f32>,
 }
 
 impl Texture {
     /// Checks that `rgb` holds `height·width·3` bytes of a non-empty image.
     pub fn new(rgb: Vec<u8>, width: usize, height: usize) -> Result<Texture, RenderError> {
-        if width == 0 || height == 0 || rgb.len() != width * height * 3 {
+        if width == 0 || height == 0 || width > MAX_SIDE || height > MAX_SIDE || rgb.len() != width * height * 3 {
             return Err(RenderError::InvalidMesh(format!(
-                "texture must be H×W×3 RGB with H, W ≥ 1: {} bytes for {width}×{height} (expected {})",
+                "texture must be H×W×3 RGB with 1 ≤ H, W ≤ {MAX_SIDE}: {} bytes for {width}×{height} (expected {})",
                 rgb.len(),
                 width * height * 3
             )));
         }
-        Ok(Texture { rgb, width, height })
+        let mut padded = Vec::with_capacity((width + 1) * (height + 1) * 3);
+        for y in 0..=height {
+            let row = &rgb[y.min(height - 1) * width * 3..][..width * 3];
+            padded.extend(row.iter().map(|&v| f32::from(v)));
+            padded.extend(row[(width - 1) * 3..].iter().map(|&v| f32::from(v)));
+        }
+        Ok(Texture { rgb, width, height, padded })
     }
 
     /// Texture width in texels.
@@ -46,22 +56,20 @@ impl Texture {
 
     /// Bilinear sample at texel coordinates `(x, y)` (texel centres at integers), clamped to the
     /// texture's edge.
-    pub fn sample(&self, x: f64, y: f64) -> [f64; 3] {
+    pub fn sample(&self, x: f64, y: f64) -> [f32; 3] {
         let x = x.clamp(0.0, (self.width - 1) as f64);
         let y = y.clamp(0.0, (self.height - 1) as f64);
-        let (x0, y0) = (x as usize, y as usize); // ≥ 0, so truncation is the floor
-        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
-        let dx = if x0 + 1 < self.width { 3 } else { 0 };
-        let dy = if y0 + 1 < self.height { 3 * self.width } else { 0 };
-        let i = (y0 * self.width + x0) * 3;
-        // The four texels' rows as slices, so the channel loop runs without bounds checks.
-        let (top, bottom) = (&self.rgb[i..i + dx + 3], &self.rgb[i + dy..i + dy + dx + 3]);
+        // In [0, side − 1] (sides ≤ 2^31), so truncation is the floor; i32 converts in one instruction.
+        let (x0, y0) = (x as i32, y as i32);
+        let (fx, fy) = ((x - f64::from(x0)) as f32, (y - f64::from(y0)) as f32);
+        let stride = (self.width + 1) * 3;
+        let i = y0 as usize * stride + x0 as usize * 3;
+        let (top, bottom) = (&self.padded[i..i + 6], &self.padded[i + stride..i + stride + 6]);
         let mut out = [0.0; 3];
         for c in 0..3 {
-            let (a, b) = (f64::from(top[c]), f64::from(top[dx + c]));
-            let (d, e) = (f64::from(bottom[c]), f64::from(bottom[dx + c]));
-            let upper = a + (b - a) * fx;
-            out[c] = upper + (d + (e - d) * fx - upper) * fy;
+            let upper = top[c] + (top[c + 3] - top[c]) * fx;
+            let lower = bottom[c] + (bottom[c + 3] - bottom[c]) * fx;
+            out[c] = upper + (lower - upper) * fy;
         }
         out
     }

@@ -7,7 +7,7 @@
 //! per pixel, not an interpolation — and its barycentric coordinates are `Z·B⁻¹K⁻¹p` with
 //! `B = [P0 P1 P2]`, so texture coordinates are perspective-correct by construction. Triangles
 //! are clipped at `Z = near` before projection (Sutherland & Hodgman 1974), covered by the
-//! pixel-centre rule with a top-left tie break, and z-tested in f64. Shading runs once per pixel
+//! pixel-centre rule with a top-left tie break, and z-tested on 1/Z in f64. Shading runs once per pixel
 //! on the nearest triangle (a visibility buffer), so hidden surfaces cost no texture reads.
 
 use fusionservo_core::se3::{check_rigid, inverse, rotation};
@@ -35,7 +35,7 @@ struct Setup {
     /// Texture coordinate `= Z·(g₀·p, g₁·p)` at pixel `p = (u, v, 1)`.
     g: [[f64; 3]; 2],
     /// Lambert factor of the triangle (1 without a light).
-    shade: f64,
+    shade: f32,
 }
 
 /// Renders the view of `scene` from camera pose `w_t_c` (OpenCV frame) into a new frame.
@@ -101,7 +101,8 @@ pub fn render_into(
 ) -> Result<(), RenderError> {
     check_pose(scene, w_t_c)?;
     let (w, h) = (camera.width(), camera.height());
-    let mut zbuf = vec![f64::INFINITY; w * h];
+    // 1/Z of the nearest surface so far (0: none): the nearest has the largest, no division per test.
+    let mut inverse_depth = vec![0.0; w * h];
     // Visibility buffer: the global index (objects' triangles in order) of the nearest triangle.
     let mut visible = vec![u32::MAX; w * h];
     let c_t_w = inverse(w_t_c);
@@ -124,7 +125,7 @@ pub fn render_into(
             let index = first_triangle[oi] + ti as u32;
             let corners = tri.map(|i| pix[i as usize]);
             if corners.iter().all(|c| !c[0].is_nan()) {
-                cover(camera, &corners, &q, index, &mut zbuf, &mut visible);
+                cover(camera, &corners, &q, index, &mut inverse_depth, &mut visible);
             } else {
                 let mut clipped = [Vec3::zeros(); 4];
                 let count = clip_near(p, scene.near(), &mut clipped);
@@ -132,7 +133,7 @@ pub fn render_into(
                 for (dst, src) in polygon.iter_mut().zip(&clipped[..count]) {
                     *dst = camera.project(src);
                 }
-                cover(camera, &polygon[..count], &q, index, &mut zbuf, &mut visible);
+                cover(camera, &polygon[..count], &q, index, &mut inverse_depth, &mut visible);
             }
         }
     }
@@ -158,7 +159,7 @@ pub fn render_into(
         }
         let setup = &setups[slot[v as usize] as usize];
         let p = [(i % w) as f64, (i / w) as f64, 1.0];
-        let z = zbuf[i];
+        let z = 1.0 / inverse_depth[i];
         let colour = object.mesh.texture().sample(z * dot(setup.g[0], p), z * dot(setup.g[1], p));
         for c in 0..3 {
             // Non-negative and ≤ 255: adding ½ and truncating rounds to nearest without libm.
@@ -200,12 +201,13 @@ fn shading_setup(camera: &Camera, p: &[Vec3; 3], t: [[f64; 2]; 3], light: Option
         *gk = [row[0], row[1], row[2]];
     }
     let shade = light.map_or(1.0, |(l, ambient)| ambient + (1.0 - ambient) * (p[1] - p[0]).cross(&(p[2] - p[0])).normalize().dot(&l).abs());
+    let shade = shade as f32;
     Setup { g, shade }
 }
 
 /// Z-tests the pixels whose centres the convex `polygon` (3 or 4 projected vertices, a
 /// triangle clipped at `Z = near`) covers, marking each it wins with `index`.
-fn cover(camera: &Camera, polygon: &[[f64; 2]], q: &[f64; 3], index: u32, zbuf: &mut [f64], visible: &mut [u32]) {
+fn cover(camera: &Camera, polygon: &[[f64; 2]], q: &[f64; 3], index: u32, inverse_depth: &mut [f64], visible: &mut [u32]) {
     let count = polygon.len();
     if count < 3 {
         return;
@@ -219,13 +221,14 @@ fn cover(camera: &Camera, polygon: &[[f64; 2]], q: &[f64; 3], index: u32, zbuf: 
     if !(x_hi >= 0.0 && y_hi >= 0.0 && x_lo <= (w - 1) as f64 && y_lo <= (h - 1) as f64) {
         return;
     }
-    let (x0, x1) = (first_at_or_above(x_lo), x_hi.min((w - 1) as f64) as usize);
-    let (y0, y1) = (first_at_or_above(y_lo), y_hi.min((h - 1) as f64) as usize);
+    let (x0, x1) = (first_at_or_above(x_lo), x_hi.min((w - 1) as f64) as i32 as usize);
+    let (y0, y1) = (first_at_or_above(y_lo), y_hi.min((h - 1) as f64) as i32 as usize);
     if x0 > x1 || y0 > y1 {
         return;
     }
+    let next = |i: usize| if i + 1 == count { 0 } else { i + 1 };
     let area: f64 = (0..count).map(|i| {
-        let (a, b) = (polygon[i], polygon[(i + 1) % count]);
+        let (a, b) = (polygon[i], polygon[next(i)]);
         a[0] * b[1] - a[1] * b[0]
     }).sum();
     if area == 0.0 {
@@ -234,28 +237,32 @@ fn cover(camera: &Camera, polygon: &[[f64; 2]], q: &[f64; 3], index: u32, zbuf: 
     // Edge i: E(x, y) = A·x + B·y + C > 0 inside (counter-clockwise in the area's sign); a pixel
     // centre on an edge counts for top-left edges only, so two triangles sharing it do not both.
     let mut edges = [([0.0; 3], false); 4];
-    for i in 0..count {
-        let (a, b) = if area > 0.0 { (polygon[i], polygon[(i + 1) % count]) } else { (polygon[(i + 1) % count], polygon[i]) };
+    for (i, edge) in edges.iter_mut().enumerate().take(count) {
+        let (a, b) = if area > 0.0 { (polygon[i], polygon[next(i)]) } else { (polygon[next(i)], polygon[i]) };
         let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-        edges[i] = ([-dy, dx, dy * a[0] - dx * a[1]], dy > 0.0 || (dy == 0.0 && dx < 0.0));
+        *edge = ([-dy, dx, dy * a[0] - dx * a[1]], dy > 0.0 || (dy == 0.0 && dx < 0.0));
     }
     let edges = &edges[..count];
     for y in y0..=y1 {
         let fy = y as f64;
         let row = y * w;
+        // Per row, each edge's B·y + C once (the same products as a direct evaluation: exact ties stay exact).
+        let mut row_terms = [0.0; 4];
+        for (t, (e, _)) in row_terms.iter_mut().zip(edges) {
+            *t = e[1] * fy + e[2];
+        }
+        let q_row = q[1] * fy + q[2];
         for x in x0..=x1 {
             let fx = x as f64;
-            let inside = edges.iter().all(|(e, top_left)| {
-                let v = e[0] * fx + e[1] * fy + e[2];
+            let inside = edges.iter().zip(&row_terms).all(|((e, top_left), t)| {
+                let v = e[0] * fx + t;
                 v > 0.0 || (v == 0.0 && *top_left)
             });
-            if !inside {
-                continue;
-            }
-            let inv_z = q[0] * fx + q[1] * fy + q[2];
+            // Nearest wins: the largest 1/Z (0 where nothing was drawn yet).
+            let inv_z = q[0] * fx + q_row;
             let i = row + x;
-            if inv_z > 0.0 && 1.0 / inv_z < zbuf[i] {
-                zbuf[i] = 1.0 / inv_z;
+            if inside && inv_z > inverse_depth[i] {
+                inverse_depth[i] = inv_z;
                 visible[i] = index;
             }
         }
@@ -267,8 +274,8 @@ fn first_at_or_above(v: f64) -> usize {
     if v <= 0.0 {
         return 0;
     }
-    let t = v as usize;
-    if (t as f64) < v { t + 1 } else { t }
+    let t = v as i32; // v < 2^15 here (an image side): i32 converts in one instruction
+    (if f64::from(t) < v { t + 1 } else { t }) as usize
 }
 
 /// The part of triangle `p` with `Z ≥ near` (Sutherland–Hodgman against one plane): 0, 3 or 4
