@@ -142,31 +142,36 @@ pub fn render_into(
     let mut slot = vec![u32::MAX; first_triangle[first_triangle.len() - 1] as usize];
     let mut setups: Vec<Setup> = Vec::new();
     let fill = scene.fill();
-    for (i, &v) in visible.iter().enumerate() {
-        if v == u32::MAX {
-            rgb[i * 3..i * 3 + 3].copy_from_slice(&fill);
-            depth[i] = f32::NAN;
-            mask[i] = 0;
-            continue;
+    for y in 0..h {
+        let fy = f64::from(y as i32); // sides < 2^15: i32 converts in one instruction
+        for x in 0..w {
+            let i = y * w + x;
+            let v = visible[i];
+            if v == u32::MAX {
+                rgb[i * 3..i * 3 + 3].copy_from_slice(&fill);
+                depth[i] = f32::NAN;
+                mask[i] = 0;
+                continue;
+            }
+            let oi = if first_triangle.len() == 2 { 0 } else { first_triangle.partition_point(|&f| f <= v) - 1 };
+            let object = &scene.objects()[oi];
+            if slot[v as usize] == u32::MAX {
+                let tri = object.mesh.triangles()[(v - first_triangle[oi]) as usize];
+                let p = tri.map(|k| points[first_vertex[oi] + k as usize]);
+                slot[v as usize] = setups.len() as u32;
+                setups.push(shading_setup(camera, &p, tri.map(|k| object.mesh.texcoords()[k as usize]), light));
+            }
+            let setup = &setups[slot[v as usize] as usize];
+            let p = [f64::from(x as i32), fy, 1.0];
+            let z = 1.0 / inverse_depth[i];
+            let colour = object.mesh.texture().sample(z * dot(setup.g[0], p), z * dot(setup.g[1], p));
+            for (out, c) in rgb[i * 3..i * 3 + 3].iter_mut().zip(colour) {
+                // In [0, 255.5): adding ½ and truncating rounds to nearest, without libm.
+                *out = (c * setup.shade + 0.5) as i32 as u8;
+            }
+            depth[i] = z as f32;
+            mask[i] = object.id;
         }
-        let oi = if first_triangle.len() == 2 { 0 } else { first_triangle.partition_point(|&f| f <= v) - 1 };
-        let object = &scene.objects()[oi];
-        if slot[v as usize] == u32::MAX {
-            let tri = object.mesh.triangles()[(v - first_triangle[oi]) as usize];
-            let p = tri.map(|k| points[first_vertex[oi] + k as usize]);
-            slot[v as usize] = setups.len() as u32;
-            setups.push(shading_setup(camera, &p, tri.map(|k| object.mesh.texcoords()[k as usize]), light));
-        }
-        let setup = &setups[slot[v as usize] as usize];
-        let p = [(i % w) as f64, (i / w) as f64, 1.0];
-        let z = 1.0 / inverse_depth[i];
-        let colour = object.mesh.texture().sample(z * dot(setup.g[0], p), z * dot(setup.g[1], p));
-        for c in 0..3 {
-            // Non-negative and ≤ 255: adding ½ and truncating rounds to nearest without libm.
-            rgb[i * 3 + c] = (colour[c] * setup.shade + 0.5) as u8;
-        }
-        depth[i] = z as f32;
-        mask[i] = object.id;
     }
     Ok(())
 }
@@ -244,7 +249,7 @@ fn cover(camera: &Camera, polygon: &[[f64; 2]], q: &[f64; 3], index: u32, invers
     }
     let edges = &edges[..count];
     for y in y0..=y1 {
-        let fy = y as f64;
+        let fy = f64::from(y as i32);
         let row = y * w;
         // Per row, each edge's B·y + C once (the same products as a direct evaluation: exact ties stay exact).
         let mut row_terms = [0.0; 4];
@@ -253,7 +258,7 @@ fn cover(camera: &Camera, polygon: &[[f64; 2]], q: &[f64; 3], index: u32, invers
         }
         let q_row = q[1] * fy + q[2];
         for x in x0..=x1 {
-            let fx = x as f64;
+            let fx = f64::from(x as i32);
             let inside = edges.iter().zip(&row_terms).all(|((e, top_left), t)| {
                 let v = e[0] * fx + t;
                 v > 0.0 || (v == 0.0 && *top_left)
