@@ -54,9 +54,12 @@ def test_the_left_mesh_seen_from_the_right_camera_reproduces_the_real_right_imag
     right = cap.right
     left_pose = g.pose_to_matrix(scene.reference_pose)
     view = scene.render_rgbd(left_pose @ cap.right_pose, cap.K_right)
+    pair = scene.render_stereo(scene.reference_pose[None], cap.right_pose[0, 3], cap.K_right)
+    assert pair[1].rgb.shape == (1,) + view.rgb.shape and pair[1].rgb[0].tobytes() == view.rgb.tobytes()
     seen = view.mask > 0
     assert seen.mean() > 0.7
     left_as_is = scene.render(left_pose)
+    assert pair[0].rgb[0].tobytes() == left_as_is.tobytes()
     rendered, unwarped = psnr(view.rgb, right, seen), psnr(left_as_is, right, seen)
     assert rendered >= 25.0, f"{rendered:.1f} dB"
     assert rendered >= unwarped + 10.0, f"{rendered:.1f} dB against {unwarped:.1f} dB for the left image itself"

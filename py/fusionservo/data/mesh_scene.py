@@ -22,6 +22,7 @@ Sources:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -208,6 +209,19 @@ class MeshScene:
         rgb, depth, mask = _core.render_mesh(self._core, np.ascontiguousarray(K), w, h,
                                              np.ascontiguousarray(mats.reshape(-1, 16), np.float64))
         return RGBD(rgb.reshape(lead + (h, w, 3)), depth.reshape(lead + (h, w)), mask.reshape(lead + (h, w)))
+
+    def render_stereo(self, poses: np.ndarray, baseline_m: float, K_right: np.ndarray | None = None) -> tuple[RGBD, RGBD]:
+        """A rectified stereo pair per pose: the left camera at ``poses``, the right one
+        ``baseline_m`` along the left camera's x axis (``wTc · T(B, 0, 0)``), through ``K_right``
+        (default the scene's ``K``)."""
+        if not (math.isfinite(baseline_m) and baseline_m > 0):
+            raise ValueError(f"baseline_m must be a finite distance > 0, got {baseline_m}")
+        lead, (flat,) = batch([(poses, [(6,), (4, 4)], "poses")])
+        left = g.pose_to_matrix(flat) if flat.shape[1] == 6 else flat.reshape(-1, 4, 4)
+        shift = np.eye(4)
+        shift[0, 3] = baseline_m
+        views = self.render_rgbd(left), self.render_rgbd(left @ shift, K_right)
+        return tuple(RGBD(*(x.reshape(lead + x.shape[1:]) for x in (v.rgb, v.depth, v.mask))) for v in views)
 
     def render(self, poses: np.ndarray) -> np.ndarray:
         """RGB views ``(..., H, W, 3)`` uint8, as :meth:`Scene.render <fusionservo.data.scene.Scene.render>`."""
