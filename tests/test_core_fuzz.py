@@ -494,6 +494,54 @@ def test_scene_and_render_views(parts, data):
             assert views.shape == (np.shape(poses)[0], scene.height, scene.width, 3) and views.dtype == np.uint8
 
 
+rendered: list[bool] = []  # which draws got as far as rendering a view (checked below)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
+@given(data=st.data())
+def test_meshes_mesh_scenes_and_render_mesh(data):
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    regime = data.draw(st.sampled_from(REGIMES))
+    n_v, n_t = data.draw(mostly(st.just(4), st.integers(0, 8))), data.draw(st.integers(0, 8))
+    fan = np.array([[0, 1, 2], [0, 2, 3]], np.uint32)  # valid for the usual 4 vertices
+    parts = {"positions": np.c_[values(rng, (n_v, 2), regime) * 0.1, np.abs(values(rng, (n_v, 1), regime)) + 0.5],
+             "texcoords": values(rng, (n_v, 2), regime),
+             "triangles": data.draw(mostly(st.just(fan), st.just(rng.integers(0, max(n_v, 1) + 2, (n_t, 3)).astype(np.uint32)))),
+             "texture": rng.integers(0, 256, (data.draw(mostly(st.just(2), st.integers(0, 3))), 3, 3), dtype=np.uint8)}
+    # One argument at a time gets another dtype, rank, width or layout, so that most draws get far.
+    which = data.draw(st.sampled_from(["none"] * 4 + sorted(parts)))
+    if which != "none":
+        parts[which] = data.draw(mutated(parts[which]))
+    positions, texcoords, triangles, texture = (parts[k] for k in ("positions", "texcoords", "triangles", "texture"))
+    mesh = attempt(lambda: _core.Mesh(positions, texcoords, triangles, texture))
+    if mesh is None:
+        return
+    assert 0 < mesh.n_triangles and 0 < mesh.n_vertices
+    pose = perturbed(rng, np.eye(4), regime, data.draw(st.sampled_from([0.0, 0.0, 0.0, 1e-9, 1.0])))
+    ids = data.draw(mostly(st.just([1, 2]), st.lists(st.integers(0, 3), min_size=1, max_size=2)))
+    near = data.draw(mostly(st.just(0.01), FLOATS))
+    light = data.draw(mostly(st.just(None), st.one_of(st.just([0.0, 0.0, 1.0]), st.lists(FLOATS, min_size=3, max_size=3))))
+    scene = attempt(lambda: _core.MeshScene([(mesh, pose, i) for i in ids], [1, 2, 3], near, light, 0.3))
+    if scene is None:
+        return
+    k = data.draw(mostly(st.just(np.array([[10.0, 0, 3.5], [0, 10.0, 2.5], [0, 0, 1]])), st.just(argument(rng, "K", 1, regime)[0])))
+    width, height = data.draw(mostly(st.just(8), st.integers(0, 12))), data.draw(mostly(st.just(6), st.integers(0, 12)))
+    poses = perturbed(rng, np.tile(np.eye(4), (data.draw(mostly(st.just(1), st.integers(0, 2))), 1, 1)), regime,
+                      data.draw(st.sampled_from([0.0, 0.1])))
+    poses = data.draw(mostly(st.just(poses.reshape(-1, 16)), mutated(poses.reshape(-1, 16))))
+    out = attempt(lambda: _core.render_mesh(scene, k, width, height, poses))
+    rendered.append(out is not None and np.size(poses) > 0)
+    if out is not None:
+        rgb, depth, mask = out
+        n = np.shape(poses)[0]
+        assert rgb.shape == (n, height, width, 3) and depth.shape == mask.shape == (n, height, width)
+        assert set(np.unique(mask).tolist()) <= {0, *ids}
+        assert (np.isnan(depth) == (mask == 0)).all() and (depth[mask > 0] > 0).all()
+    view = attempt(lambda: _core.MeshView(scene, k, width, height, np.asarray(poses, np.float64).reshape(-1, 4, 4)[0]
+                                          if np.size(poses) >= 16 else np.eye(4)))
+    assert view is None or (view.width, view.height) == (width, height)
+
+
 METRICS = {"stop_reason": "converged", "steps": 10, "final_translation_error_m": 1e-4, "final_rotation_error_rad": 1e-4,
            "final_pixel_mse": 1.0, "steps_to_1cm_1deg": 3, "steps_to_1mm_01deg": 5, "sign_changes": [0, 1, 0, 0, 0, 0],
            "total_variation": [0.1] * 6, "success": True, "strict_success": True}
@@ -577,10 +625,15 @@ def test_log_file_stem_and_constants(name):
     assert set(_core.loop_defaults()) >= {"dt", "max_steps"} and "pbvs" in _core.oracle_names()
 
 
+def test_mesh_fuzzing_reached_the_renderer():
+    # Runs after the fuzz test above (file order): a strategy that never renders tests nothing.
+    assert sum(rendered) >= 5, f"{sum(rendered)} of {len(rendered)} draws rendered"
+
+
 def test_every_public_core_function_is_fuzzed():
     fuzzed = set(ROWWISE) | {"saturate", "ibvs_velocity", "surf_keypoints", "hessian_response", "point_map",
                              "default_kernel_side", "surf_maps", "dominant_color", "Scene", "render_views",
                              "aggregate_episodes", "run_oracle_episodes", "run_policy_episode", "log_file_stem",
-                             "loop_defaults", "oracle_names"}
+                             "loop_defaults", "oracle_names", "Mesh", "MeshScene", "MeshView", "render_mesh"}
     assert {n for n in dir(_core) if not n.startswith("_")} == fuzzed
     assert set(g.__all__) - {"DEFAULT_V_MAX", "DEFAULT_W_MAX", "TWIST_CHANNELS"} == set(GEOMETRY) | {"saturate", "ibvs_velocity"}

@@ -32,12 +32,14 @@ impl Camera {
             && k[(2, 2)] == 1.0
             && k[(0, 0)] > 0.0
             && k[(1, 1)] > 0.0;
+        let rows = || format!("{:?}", [0, 1, 2].map(|r| [k[(r, 0)], k[(r, 1)], k[(r, 2)]]));
         if !pinhole {
             return Err(RenderError::InvalidCamera(format!(
-                "K must be a finite pinhole matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {k}"
+                "K must be a finite pinhole matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {}",
+                rows()
             )));
         }
-        let k_inv = k.try_inverse().ok_or_else(|| RenderError::InvalidCamera(format!("K is singular: {k}")))?;
+        let k_inv = k.try_inverse().ok_or_else(|| RenderError::InvalidCamera(format!("K is singular: {}", rows())))?;
         Ok(Camera { k, k_inv, width, height })
     }
 
