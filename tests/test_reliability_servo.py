@@ -66,6 +66,9 @@ def test_an_exception_in_a_policy_still_stops_only_its_episode(scene):
 
 def test_ctrl_c_while_rust_renders_is_not_swallowed(scene):
     """SIGINT mostly lands while the Rust loop renders; Python raises it at the policy's next call."""
+    # Python's own Ctrl-C handler, whatever an earlier test in this process left installed (the
+    # full suite ran this with SIGINT ignored: the episode then ran to its end).
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     policy = Policy()
     timer = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGINT))
     timer.start()
@@ -74,7 +77,9 @@ def test_ctrl_c_while_rust_renders_is_not_swallowed(scene):
             servo.run_episodes(scene, policy, servo.start_poses(scene, 1, 1), settings=servo.LoopSettings(max_steps=200_000))
     finally:
         timer.cancel()
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        restored = signal.getsignal(signal.SIGINT)
+        signal.signal(signal.SIGINT, previous)
+    assert restored is signal.default_int_handler
 
 
 def test_an_interrupted_servo_writes_the_finished_episodes(scene, tmp_path):
