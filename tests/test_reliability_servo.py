@@ -66,8 +66,8 @@ def test_an_exception_in_a_policy_still_stops_only_its_episode(scene):
 
 def test_ctrl_c_while_rust_renders_is_not_swallowed(scene):
     """SIGINT mostly lands while the Rust loop renders; Python raises it at the policy's next call."""
-    # Python's own Ctrl-C handler, whatever an earlier test in this process left installed (the
-    # full suite ran this with SIGINT ignored: the episode then ran to its end).
+    # Python's own Ctrl-C handler, whatever an earlier test in this process left installed: in the
+    # full suite this test saw no KeyboardInterrupt (the episode ran to its end), alone it did.
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     policy = Policy()
     timer = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGINT))
