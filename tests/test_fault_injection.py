@@ -5,6 +5,7 @@ failure reproduces."""
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import shutil
@@ -77,6 +78,26 @@ def killed(args: list[str], lock: Path, after: float, sig: int) -> bool:
     return False
 
 
+def kill_somewhere(start, after: float, sig: int):
+    """Kills a run at ``after`` seconds past its lock; a run that beats the kill point (a loaded
+    machine makes the reference slower than the victim) is tried again with a fresh output at an
+    earlier point, down to the moment the lock appears. ``start(attempt)`` gives (args, lock, out);
+    returns the ``out`` of the run that was killed."""
+    for attempt, wait in enumerate((after, after / 4, 0.0)):
+        args, lock, out = start(attempt)
+        if killed(args, lock, wait, sig):
+            return out
+    pytest.fail(f"{args[0]} finished before every kill point")
+
+
+def fresh_out(args: list, base: Path):
+    """``start`` for ``kill_somewhere``: ``args + [OUT]`` with OUT = ``base-ATTEMPT``, locked by OUT's lock."""
+    def start(attempt: int):
+        out = base.with_name(f"{base.name}-{attempt}")
+        return [*args, out], lock_file(out), out
+    return start
+
+
 def kill_points(timing: tuple[float, float], seed: int) -> list[float]:
     """One kill point per signal, uniform over the part of the uninterrupted run that writes."""
     t_lock, t_ref = timing
@@ -98,8 +119,7 @@ def kill_and_rerun(args: list, tmp_path: Path, seed: int, summary: str, result, 
     ``summary`` left behind is whole JSON, reruns it and compares ``result(OUT)`` with the reference's."""
     timing = finish([*args, tmp_path / "ref"], lock_file(tmp_path / "ref"))
     for k, (after, sig) in enumerate(zip(kill_points(timing, seed), signals)):
-        out = tmp_path / f"run{k}"
-        assert killed([*args, out], lock_file(out), after, sig), f"{args[0]} finished before the kill"
+        out = kill_somewhere(fresh_out(args, tmp_path / f"run{k}"), after, sig)
         if (out / summary).exists():
             json.loads((out / summary).read_text())
         finish([*args, out])
@@ -131,20 +151,25 @@ def test_generate(tmp_path):
         assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(f".run{k}")) == []
 
 
-def test_maps(data, tmp_path):
+@pytest.fixture(scope="module")
+def maps_data(tmp_path_factory):
+    # Large enough that SURF takes ≈ 0.25 s once locked (a 10-image dataset took a few ms, which a
+    # loaded CI machine's poll of the lock missed entirely).
+    return make_dataset(tmp_path_factory.mktemp("fi") / "ds", n=400, size=128)
+
+
+def test_maps(maps_data, tmp_path):
     ref = tmp_path / "ref"
-    shutil.copytree(data.root, ref)
+    shutil.copytree(maps_data.root, ref)
     timing = finish(["maps", "--data", ref, "--kind", "surf", "--quiet"], lock_file(ref / "maps" / "surf"))
+
+    def start(k: int, attempt: int):
+        root = tmp_path / f"ds{k}-{attempt}"
+        shutil.copytree(maps_data.root, root)
+        return ["maps", "--data", root, "--kind", "surf", "--quiet"], lock_file(root / "maps" / "surf"), root
+
     for k, (after, sig) in enumerate(zip(kill_points(timing, 2), SIGNALS)):
-        # Maps of a tiny dataset take a few ms once locked: a run that beats the kill point is
-        # tried again on a fresh copy with an earlier one, down to the moment the lock appears.
-        for attempt, wait in enumerate((after, after / 4, 0.0)):
-            root = tmp_path / f"ds{k}-{attempt}"
-            shutil.copytree(data.root, root)
-            if killed(["maps", "--data", root, "--kind", "surf", "--quiet"], lock_file(root / "maps" / "surf"), wait, sig):
-                break
-        else:
-            pytest.fail("maps finished before every kill point")
+        root = kill_somewhere(functools.partial(start, k), after, sig)
         if loads(load_maps, root, "surf"):
             assert np.array_equal(load_maps(root, "surf").maps, load_maps(ref, "surf").maps)
         finish(["maps", "--data", root, "--kind", "surf", "--quiet"])
@@ -156,8 +181,7 @@ def test_train(data, tmp_path):
     timing = finish(["train", "--data", data.root, *TRAIN, "--out", tmp_path / "ref"], lock_file(tmp_path / "ref"))
     want = torch.load(tmp_path / "ref" / "checkpoint.pt", weights_only=True)["model"]
     for k, (after, sig) in enumerate(zip(kill_points(timing, 3), SIGNALS)):
-        out = tmp_path / f"run{k}"
-        assert killed(["train", "--data", data.root, *TRAIN, "--out", out], lock_file(out), after, sig), "train finished first"
+        out = kill_somewhere(fresh_out(["train", "--data", data.root, *TRAIN, "--out"], tmp_path / f"run{k}"), after, sig)
         if (out / "checkpoint.pt").exists():
             load_pt(out / "checkpoint.pt", "checkpoint")  # whole, or not there
         resume = ["--resume"] if (out / "config.json").exists() else []
