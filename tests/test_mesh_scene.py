@@ -236,3 +236,59 @@ def test_a_policy_trains_and_rolls_out_on_a_mesh_scene(tmp_path):
     tuned = dagger(run, tmp_path / "d1", starts=2, steps=6, every=2, epochs=1, pairs=8, progress=False, workers=2)
     states = list((run / "dagger").glob("states_*.npz"))
     assert len(states) == 1 and (tuned / "best.pt").is_file()
+
+
+def test_the_planar_approximation_of_a_planar_mesh_is_its_plane():
+    scene = Scene.load("builtin:coffee", 48)
+    approx = MeshScene.from_planar(scene).planar_approximation()
+    # The table seen straight down: the median depth is the plane's, so the plane comes back.
+    np.testing.assert_allclose(approx.plane_normal, scene.plane_normal, atol=1e-12)
+    assert abs(approx.plane_distance - scene.plane_distance) < 1e-6
+    np.testing.assert_allclose(approx.K, scene.K)
+    poses = np.asarray(scene.reference_pose) + np.random.default_rng(2).normal(0, [0.01, 0.01, 0.02, 0.03, 0.03, 0.1], (4, 6))
+    np.testing.assert_array_equal(approx.render(poses), scene.render(poses))
+
+
+def test_the_planar_approximation_puts_the_plane_at_the_median_depth():
+    rgb, depth, K = step_capture()
+    scene = MeshScene.from_rgbd("capture", rgb, depth, K)
+    approx = scene.planar_approximation()
+    seen = scene.render_rgbd(scene.reference_pose).depth
+    ref = g.pose_to_matrix(scene.reference_pose)
+    # The reference camera's optical axis meets the plane at the median depth it sees.
+    point = ref[:3, 3] + np.nanmedian(seen) * ref[:3, 2]
+    assert abs(approx.plane_normal @ point - approx.plane_distance) < 1e-9
+    np.testing.assert_array_equal(approx.image, scene.image)
+
+
+def test_a_texture_scaled_to_the_view_does_not_alias():
+    # A one-texel checkerboard seen at a third of its size: each pixel centre lands on one texel's
+    # centre, so point sampling shows pure black or white; area averaging shows each 3×3 block's
+    # mean, 4/9 or 5/9 of white, as a camera integrating over its pixel would.
+    h, w = 42, 42
+    rgb = np.repeat((((np.indices((h, w)).sum(0) % 2) * 255).astype(np.uint8))[..., None], 3, -1)
+    K = np.array([[40.0, 0, (w - 1) / 2], [0, 40.0, (h - 1) / 2], [0, 0, 1]])
+    depth = np.ones((h, w))
+    sharp = MeshScene.from_rgbd("c", rgb, depth, K, step=3).at_size(14)
+    smooth = MeshScene.from_rgbd("c", rgb, depth, K, step=3, texture_scale=1 / 3).at_size(14)
+    inner = (slice(2, -2), slice(2, -2))
+    assert np.isin(smooth.image[inner], [113, 142]).all()
+    assert np.isin(sharp.image[inner], [0, 255]).all()
+    with pytest.raises(ValueError, match="texture_scale"):
+        MeshScene.from_rgbd("c", rgb, depth, K, texture_scale=0.0)
+
+
+def test_generate_planar_makes_the_homography_dataset_of_a_capture(tmp_path):
+    from fusionservo.cli import main
+    from fusionservo.data.dataset import load
+
+    rgb, depth, K = step_capture()
+    np.savez(tmp_path / "cap.npz", rgb=rgb, depth=depth, K=K)
+    common = ["generate", "--scene", str(tmp_path / "cap.npz"), "--size", "32", "--n", "6", "--quiet", "--planar"]
+    assert main([*common, "--out", str(tmp_path / "ds")]) == 0
+    ds = load(tmp_path / "ds")
+    mesh = MeshScene.load(str(tmp_path / "cap.npz"), 32)
+    assert ds.meta["scene"] == f"planar:{tmp_path / 'cap.npz'}" and ds.meta["plane"] is not None
+    np.testing.assert_array_equal(ds.scene().image, mesh.image)
+    np.testing.assert_array_equal(ds.images, mesh.planar_approximation().render(ds.poses))
+    assert main(["generate", "--scene", "builtin:coffee", "--planar", "--quiet", "--out", str(tmp_path / "x")]) == 2

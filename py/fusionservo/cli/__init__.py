@@ -37,8 +37,13 @@ def _generate(args: argparse.Namespace) -> int:
     from ..data.mesh_scene import MeshScene, is_mesh_spec
 
     check_resources(args.n, args.size)  # memory, before the photograph is resized to --size
-    scene = MeshScene.load(args.scene, args.size) if is_mesh_spec(args.scene) else \
-        Scene.load(args.scene, args.size, args.pose, args.fov, kmeans={"k": args.kmeans_k, "seed": args.kmeans_seed, "max_iter": 50})
+    if args.planar and not is_mesh_spec(args.scene):
+        raise ValueError(f"--planar approximates a mesh scene (rgbd:motorcycle or PATH.npz) by a plane; {args.scene!r} is one already")
+    if is_mesh_spec(args.scene):
+        scene = MeshScene.load(args.scene, args.size)
+        scene = scene.planar_approximation() if args.planar else scene
+    else:
+        scene = Scene.load(args.scene, args.size, args.pose, args.fov, kmeans={"k": args.kmeans_k, "seed": args.kmeans_seed, "max_iter": 50})
     sampler = PoseSampler(
         sigma=(args.sigma_t,) * 3 + (args.sigma_rxy * deg, args.sigma_rxy * deg, args.sigma_rz * deg),
         bounds=(args.bound_xy, args.bound_xy, args.bound_z) + (args.bound_r * deg,) * 3,
@@ -141,6 +146,9 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--bound-r", type=float, default=45.0, help="bound on each |rotation| in degrees (default 45)")
     gen.add_argument("--kmeans-k", type=int, default=3, help="clusters of the background k-means (default 3)")
     gen.add_argument("--kmeans-seed", type=int, default=0, help="seed of the background k-means (default 0)")
+    gen.add_argument("--planar", action="store_true",
+                     help="a mesh scene's planar approximation instead: its reference view on the plane at its median "
+                          "depth, rendered by homography (seed 000's recipe; MeshScene.planar_approximation)")
     gen.add_argument("--overwrite", action="store_true", help="replace a dataset with other parameters in --out")
     gen.add_argument("--quiet", action="store_true", help="no progress bar")
     gen.add_argument("--out", required=True, help="dataset folder")

@@ -31,7 +31,7 @@ import numpy as np
 from .. import _core
 from .. import geometry as g
 from .._io import as_float_array, batch, check_rgb
-from .scene import DEFAULT_POSE
+from .scene import DEFAULT_POSE, Scene
 
 #: Middlebury 2014 "Motorcycle" calibration (calib.txt) at its full 2964×2000 resolution.
 MOTORCYCLE_FULL = {"f": 3979.911, "cx0": 1244.772, "cx1": 1369.115, "cy": 1019.507, "baseline_m": 0.193001,
@@ -90,10 +90,13 @@ class MeshScene:
     @classmethod
     def from_rgbd(cls, name: str, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, step: int = 1,
                   max_jump: float = DEFAULT_MAX_JUMP, fill=(0, 0, 0), near: float = DEFAULT_NEAR,
-                  reference_pose=DEFAULT_POSE) -> "MeshScene":
+                  reference_pose=DEFAULT_POSE, texture_scale: float = 1.0) -> "MeshScene":
         """The mesh of one RGB-D capture (module docstring), seen through the capture's own camera,
         which is placed at ``reference_pose`` in the world (default: the planar scenes' reference
-        camera, 0.746 m above the robot's table looking down, which the UR5 reaches)."""
+        camera, 0.746 m above the robot's table looking down, which the UR5 reaches).
+        ``texture_scale`` ≤ 1 area-averages the texture to that share of its size, for views that
+        scale the capture by about as much (:meth:`load` does): a full-resolution texture seen
+        at half its size aliases, as a photograph resized by point sampling would."""
         rgb = check_rgb(rgb, "rgb")
         depth = np.asarray(depth, np.float64)
         if depth.shape != rgb.shape[:2]:
@@ -102,8 +105,19 @@ class MeshScene:
             raise ValueError(f"step must be an integer ≥ 1, got {step!r}")
         if not max_jump > 0:
             raise ValueError(f"max_jump must be > 0, got {max_jump}")
+        if not 0 < texture_scale <= 1:
+            raise ValueError(f"texture_scale must be in (0, 1], got {texture_scale}")
         positions, texcoords, triangles = grid_mesh(depth, as_float_array(K, "K"), int(step), float(max_jump))
-        mesh = _core.Mesh(positions, texcoords, triangles, np.ascontiguousarray(rgb))
+        texture = rgb
+        if texture_scale < 1:
+            import cv2
+
+            h, w = rgb.shape[:2]
+            size = (max(1, round(w * texture_scale)), max(1, round(h * texture_scale)))
+            texture = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+            # Pixel centres scale about the top-left pixel's corner, as in at_size.
+            texcoords = (texcoords + 0.5) * (np.array(size) / (w, h)) - 0.5
+        mesh = _core.Mesh(positions, np.ascontiguousarray(texcoords), triangles, np.ascontiguousarray(texture))
         pose = g.pose_to_matrix(as_float_array(reference_pose, "reference_pose"))
         return cls(name, [MeshObject(mesh, pose, 1)], K, rgb.shape[:2], reference_pose, fill=fill, near=near)
 
@@ -124,12 +138,28 @@ class MeshScene:
         return cls(f"mesh:{scene.name}", [MeshObject(mesh, np.eye(4), 1)], scene.K, scene.size, scene.reference_pose,
                    scene.fill)
 
+    def planar_approximation(self) -> Scene:
+        """The planar scene a homography dataset would use for this one (seed 000's recipe): the
+        reference view on the fronto-parallel plane at the median depth it sees, same camera and
+        reference pose. Trained on it, a policy meets 3-D structure only when it servos here."""
+        depth = self.render_rgbd(self.reference_pose).depth
+        if not np.isfinite(depth).any():
+            raise ValueError(f"the reference camera of {self.name!r} sees no surface: there is no depth to put a plane at")
+        z = float(np.nanmedian(depth))
+        ref = g.pose_to_matrix(self.reference_pose)
+        axis, centre = ref[:3, 2], ref[:3, 3]
+        # n_wᵀX = d_w with n_w towards the camera: the plane through centre + z·axis.
+        return Scene.from_image(f"planar:{self.name}", self.image, self.K, self.reference_pose,
+                                (-axis, float(-axis @ centre - z)))
+
     @classmethod
     def load(cls, spec: str, size: int | tuple[int, int] | None = None, step: int | None = None,
              max_jump: float = DEFAULT_MAX_JUMP) -> "MeshScene":
         """``rgbd:motorcycle`` or an RGB-D capture ``PATH.npz`` (module docstring), seen at ``size``
         (``None``: the capture's own; otherwise :meth:`at_size`). ``step``: the mesh's grid step
-        in capture pixels; ``None`` picks the one whose cells span about two pixels at ``size``."""
+        in capture pixels; ``None`` picks the one whose cells span about two pixels at ``size``.
+        The texture is area-averaged to ``size``'s scale (``from_rgbd``'s ``texture_scale``), as a
+        planar scene's photograph is resized to its working size."""
         if not is_mesh_spec(spec):
             raise ValueError(f"a mesh scene is {MOTORCYCLE_SPEC} or an RGB-D capture PATH.npz, got {spec!r}")
         if spec == MOTORCYCLE_SPEC:
@@ -147,10 +177,10 @@ class MeshScene:
             depth = np.where(depth > 0, depth, np.nan)  # 0 marks unknown depth, as depth cameras write it
             name = str(path)
         target = None if size is None else _size(size)
+        scale = 1.0 if target is None else max(target[0] / rgb.shape[0], target[1] / rgb.shape[1])  # at_size's
         if step is None:
-            scale = 1.0 if target is None else max(target[0] / rgb.shape[0], target[1] / rgb.shape[1])  # at_size's
             step = max(1, int(2 / max(scale, 1e-9)))
-        scene = cls.from_rgbd(name, rgb, depth, K, step, max_jump)
+        scene = cls.from_rgbd(name, rgb, depth, K, step, max_jump, texture_scale=min(1.0, scale))
         scene = scene if target is None or target == scene.size else scene.at_size(target)
         scene._source = {"spec": spec, "size": list(scene.size), "step": int(step), "max_jump": float(max_jump)}
         return scene
