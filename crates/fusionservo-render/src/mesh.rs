@@ -5,6 +5,7 @@ use std::sync::Arc;
 
 use fusionservo_core::se3::{check_rigid, inverse};
 use fusionservo_core::{Mat4, Vec3};
+use glam::Vec4;
 
 use crate::camera::MAX_SIDE;
 use crate::error::RenderError;
@@ -15,9 +16,9 @@ pub struct Texture {
     rgb: Vec<u8>,
     width: usize,
     height: usize,
-    /// The texels as f32 with one more column and row repeating the last ones, so that every
-    /// bilinear sample reads a 2×2 block without edge branches.
-    padded: Vec<f32>,
+    /// The texels as f32 RGB0 (one SIMD register each) with one more column and row repeating
+    /// the last ones, so that every bilinear sample reads a 2×2 block without edge branches.
+    padded: Vec<Vec4>,
 }
 
 impl Texture {
@@ -30,11 +31,12 @@ impl Texture {
                 width * height * 3
             )));
         }
-        let mut padded = Vec::with_capacity((width + 1) * (height + 1) * 3);
+        let mut padded = Vec::with_capacity((width + 1) * (height + 1));
+        let texel = |t: &[u8]| Vec4::new(f32::from(t[0]), f32::from(t[1]), f32::from(t[2]), 0.0);
         for y in 0..=height {
             let row = &rgb[y.min(height - 1) * width * 3..][..width * 3];
-            padded.extend(row.iter().map(|&v| f32::from(v)));
-            padded.extend(row[(width - 1) * 3..].iter().map(|&v| f32::from(v)));
+            padded.extend(row.chunks_exact(3).map(texel));
+            padded.push(texel(&row[(width - 1) * 3..]));
         }
         Ok(Texture { rgb, width, height, padded })
     }
@@ -56,23 +58,23 @@ impl Texture {
 
     /// Bilinear sample at texel coordinates `(x, y)` (texel centres at integers), clamped to the
     /// texture's edge.
-    pub fn sample(&self, x: f64, y: f64) -> [f32; 3] {
-        let x = x.clamp(0.0, (self.width - 1) as f64);
-        let y = y.clamp(0.0, (self.height - 1) as f64);
-        // In [0, side − 1] (sides ≤ 2^31), so truncation is the floor; i32 converts in one instruction.
-        let (x0, y0) = (x as i32, y as i32);
-        let (fx, fy) = ((x - f64::from(x0)) as f32, (y - f64::from(y0)) as f32);
-        let stride = (self.width + 1) * 3;
-        let i = y0 as usize * stride + x0 as usize * 3;
-        let (top, bottom) = (&self.padded[i..i + 6], &self.padded[i + stride..i + stride + 6]);
-        let mut out = [0.0; 3];
-        for c in 0..3 {
-            let upper = top[c] + (top[c + 3] - top[c]) * fx;
-            let lower = bottom[c] + (bottom[c + 3] - bottom[c]) * fx;
-            out[c] = upper + (lower - upper) * fy;
-        }
-        out
+    pub fn sample(&self, x: f64, y: f64) -> Vec4 {
+        let x = x.max(0.0).min((self.width - 1) as f64);
+        let y = y.max(0.0).min((self.height - 1) as f64);
+        let (x0, y0) = (cell(x), cell(y));
+        let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
+        let stride = self.width + 1;
+        let i = y0 * stride + x0;
+        let (top, bottom) = (&self.padded[i..i + 2], &self.padded[i + stride..i + stride + 2]);
+        top[0].lerp(top[1], fx).lerp(bottom[0].lerp(bottom[1], fx), fy)
     }
+}
+
+/// The left texel of the 2×2 block that samples `v ∈ [0, side − 1]`: `v − ½` rounded by adding
+/// 1.5·2⁵², which leaves the integer in the low mantissa bits (no saturating conversion). An
+/// integer `v` may give `v − 1` (ties to even), whose block weighs `v` by 1: the same sample.
+fn cell(v: f64) -> usize {
+    ((v - 0.5 + 6_755_399_441_055_744.0).to_bits() & 0xffff_ffff) as usize
 }
 
 /// A triangle mesh in its own frame: vertex positions (metres), per-vertex texture coordinates

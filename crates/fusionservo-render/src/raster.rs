@@ -12,6 +12,7 @@
 
 use fusionservo_core::se3::{check_rigid, inverse, rotation};
 use fusionservo_core::{Mat4, Vec3};
+use glam::Vec4;
 use rayon::prelude::*;
 
 use crate::camera::Camera;
@@ -32,6 +33,8 @@ pub struct Frame {
 
 /// What the shading pass needs of a visible triangle.
 struct Setup {
+    /// `1/Z = q·p` at pixel `p = (u, v, 1)`: the ray–plane intersection, in f64 for the depth.
+    q: [f64; 3],
     /// Texture coordinate `= Z·(g₀·p, g₁·p)` at pixel `p = (u, v, 1)`.
     g: [[f64; 3]; 2],
     /// Lambert factor of the triangle (1 without a light).
@@ -101,10 +104,10 @@ pub fn render_into(
 ) -> Result<(), RenderError> {
     check_pose(scene, w_t_c)?;
     let (w, h) = (camera.width(), camera.height());
-    // 1/Z of the nearest surface so far (0: none): the nearest has the largest, no division per test.
-    let mut inverse_depth = vec![0.0; w * h];
-    // Visibility buffer: the global index (objects' triangles in order) of the nearest triangle.
-    let mut visible = vec![u32::MAX; w * h];
+    // Per pixel, the nearest surface so far: its 1/Z as f32 bits (positive floats order as their
+    // bits: the nearest has the largest) above the global index of its triangle (objects' triangles
+    // in order), so one integer max is the z-test; 0 where nothing is drawn.
+    let mut nearest = vec![0u64; w * h];
     let c_t_w = inverse(w_t_c);
     // Every object's vertices in camera coordinates, and their pixels (projected once per vertex).
     let (mut points, mut pixels, mut first_vertex, mut first_triangle) = (Vec::new(), Vec::new(), vec![0], vec![0u32]);
@@ -120,55 +123,64 @@ pub fn render_into(
     for (oi, object) in scene.objects().iter().enumerate() {
         let (pts, pix) = (&points[first_vertex[oi]..first_vertex[oi + 1]], &pixels[first_vertex[oi]..first_vertex[oi + 1]]);
         for (ti, tri) in object.mesh.triangles().iter().enumerate() {
-            let p = tri.map(|i| pts[i as usize]);
-            let Some(q) = inverse_depth_plane(camera, &p) else { continue };
             let index = first_triangle[oi] + ti as u32;
             let corners = tri.map(|i| pix[i as usize]);
+            let p = || tri.map(|i| pts[i as usize]);
             if corners.iter().all(|c| !c[0].is_nan()) {
-                cover(camera, &corners, &q, index, &mut inverse_depth, &mut visible);
-            } else {
-                let mut clipped = [Vec3::zeros(); 4];
-                let count = clip_near(p, scene.near(), &mut clipped);
-                let mut polygon = [[0.0; 2]; 4];
-                for (dst, src) in polygon.iter_mut().zip(&clipped[..count]) {
-                    *dst = camera.project(src);
+                cover(camera, &corners, || inverse_depth_plane(camera, &p()), index, &mut nearest);
+                continue;
+            }
+            let mut clipped = [Vec3::zeros(); 4];
+            match clip_near(p(), scene.near(), &mut clipped) {
+                3 => {
+                    let polygon = [0, 1, 2].map(|k| camera.project(&clipped[k]));
+                    cover(camera, &polygon, || inverse_depth_plane(camera, &p()), index, &mut nearest);
                 }
-                cover(camera, &polygon[..count], &q, index, &mut inverse_depth, &mut visible);
+                4 => {
+                    let polygon = [0, 1, 2, 3].map(|k| camera.project(&clipped[k]));
+                    cover(camera, &polygon, || inverse_depth_plane(camera, &p()), index, &mut nearest);
+                }
+                _ => {}
             }
         }
     }
-    // Shading: one setup per visible triangle, computed when a pixel first needs it.
+    // Shading: one setup per visible triangle (those some pixel shows, marked first), in
+    // triangle order, so that the pixel loop below reads its setup without a branch.
     let light = scene.light().map(|l| (rotation(&c_t_w) * l.direction_world, l.ambient));
     let mut slot = vec![u32::MAX; first_triangle[first_triangle.len() - 1] as usize];
+    for &n in nearest.iter().filter(|&&n| n != 0) {
+        slot[n as u32 as usize] = 0;
+    }
     let mut setups: Vec<Setup> = Vec::new();
+    for (oi, object) in scene.objects().iter().enumerate() {
+        let tris = first_triangle[oi] as usize..first_triangle[oi + 1] as usize;
+        for (tri, s) in object.mesh.triangles().iter().zip(&mut slot[tris]) {
+            if *s == 0 {
+                *s = setups.len() as u32;
+                let p = tri.map(|k| points[first_vertex[oi] + k as usize]);
+                setups.push(shading_setup(camera, &p, tri.map(|k| object.mesh.texcoords()[k as usize]), light));
+            }
+        }
+    }
     let fill = scene.fill();
     for y in 0..h {
         let fy = f64::from(y as i32); // sides < 2^15: i32 converts in one instruction
         for x in 0..w {
             let i = y * w + x;
-            let v = visible[i];
-            if v == u32::MAX {
+            if nearest[i] == 0 {
                 rgb[i * 3..i * 3 + 3].copy_from_slice(&fill);
                 depth[i] = f32::NAN;
                 mask[i] = 0;
                 continue;
             }
+            let v = nearest[i] as u32; // the low half: the triangle
             let oi = if first_triangle.len() == 2 { 0 } else { first_triangle.partition_point(|&f| f <= v) - 1 };
             let object = &scene.objects()[oi];
-            if slot[v as usize] == u32::MAX {
-                let tri = object.mesh.triangles()[(v - first_triangle[oi]) as usize];
-                let p = tri.map(|k| points[first_vertex[oi] + k as usize]);
-                slot[v as usize] = setups.len() as u32;
-                setups.push(shading_setup(camera, &p, tri.map(|k| object.mesh.texcoords()[k as usize]), light));
-            }
             let setup = &setups[slot[v as usize] as usize];
             let p = [f64::from(x as i32), fy, 1.0];
-            let z = 1.0 / inverse_depth[i];
-            let colour = object.mesh.texture().sample(z * dot(setup.g[0], p), z * dot(setup.g[1], p));
-            for (out, c) in rgb[i * 3..i * 3 + 3].iter_mut().zip(colour) {
-                // In [0, 255.5): adding ½ and truncating rounds to nearest, without libm.
-                *out = (c * setup.shade + 0.5) as i32 as u8;
-            }
+            let z = 1.0 / dot(setup.q, p);
+            let colour = object.mesh.texture().sample(z * dot(setup.g[0], p), z * dot(setup.g[1], p)) * setup.shade;
+            rgb[i * 3..i * 3 + 3].copy_from_slice(&to_bytes(colour));
             depth[i] = z as f32;
             mask[i] = object.id;
         }
@@ -191,35 +203,39 @@ fn inverse_depth_plane(camera: &Camera, p: &[Vec3; 3]) -> Option<[f64; 3]> {
     Some([q[0], q[1], q[2]])
 }
 
-/// The texture map and Lambert factor of a (non-degenerate) triangle: with `B = [P0 P1 P2]`, the
-/// barycentric coordinates of the point seen at pixel `p` are `λ = Z·B⁻¹K⁻¹p`, so its texture
-/// coordinate is `Z·(T·B⁻¹K⁻¹)p` with `T` the 2×3 matrix of the vertices' texture coordinates.
+/// The texture map, 1/Z plane and Lambert factor of a (non-degenerate) triangle: with
+/// `B = [P0 P1 P2]`, the barycentric coordinates of the point seen at pixel `p` are
+/// `λ = Z·B⁻¹K⁻¹p`, so its texture coordinate is `Z·(T·B⁻¹K⁻¹)p` with `T` the 2×3 matrix of the
+/// vertices' texture coordinates, and `Σλ = 1` gives `1/Z = (1ᵀB⁻¹K⁻¹)p`.
 fn shading_setup(camera: &Camera, p: &[Vec3; 3], t: [[f64; 2]; 3], light: Option<(Vec3, f64)>) -> Setup {
-    // Rows of B⁻¹ = (P1×P2, P2×P0, P0×P1) / det B.
+    // Rows of B⁻¹ = (P1×P2, P2×P0, P0×P1) / det B; their sum is the normal (P1−P0)×(P2−P0).
     let rows = [p[1].cross(&p[2]), p[2].cross(&p[0]), p[0].cross(&p[1])];
     let det = p[0].dot(&rows[0]);
     let ki = camera.k_inv();
-    let mut g = [[0.0; 3]; 2];
-    for (k, gk) in g.iter_mut().enumerate() {
-        let m = (t[0][k] * rows[0] + t[1][k] * rows[1] + t[2][k] * rows[2]) / det;
-        let row = m.transpose() * ki;
-        *gk = [row[0], row[1], row[2]];
-    }
-    let shade = light.map_or(1.0, |(l, ambient)| ambient + (1.0 - ambient) * (p[1] - p[0]).cross(&(p[2] - p[0])).normalize().dot(&l).abs());
-    let shade = shade as f32;
-    Setup { g, shade }
+    // wᵀB⁻¹K⁻¹ for per-vertex weights w.
+    let map = |w: [f64; 3]| {
+        let row = ((w[0] * rows[0] + w[1] * rows[1] + w[2] * rows[2]) / det).transpose() * ki;
+        [row[0], row[1], row[2]]
+    };
+    let g = [map([t[0][0], t[1][0], t[2][0]]), map([t[0][1], t[1][1], t[2][1]])];
+    let normal = rows[0] + rows[1] + rows[2];
+    let shade = light.map_or(1.0, |(l, ambient)| ambient + (1.0 - ambient) * normal.normalize().dot(&l).abs());
+    Setup { q: map([1.0; 3]), g, shade: shade as f32 }
 }
 
-/// Z-tests the pixels whose centres the convex `polygon` (3 or 4 projected vertices, a
-/// triangle clipped at `Z = near`) covers, marking each it wins with `index`.
-fn cover(camera: &Camera, polygon: &[[f64; 2]], q: &[f64; 3], index: u32, inverse_depth: &mut [f64], visible: &mut [u32]) {
-    let count = polygon.len();
-    if count < 3 {
-        return;
-    }
+/// Z-tests the pixels whose centres the convex `polygon` (a triangle, or one clipped at
+/// `Z = near` to 3 or 4 vertices) covers, marking each it wins with `index`. `plane` (the 1/Z
+/// plane, `None` when degenerate) is asked for only when some pixel centre is in the bounding box.
+fn cover<const N: usize>(
+    camera: &Camera,
+    polygon: &[[f64; 2]; N],
+    plane: impl FnOnce() -> Option<[f64; 3]>,
+    index: u32,
+    nearest: &mut [u64],
+) {
     let (w, h) = (camera.width(), camera.height());
-    let (mut x_lo, mut x_hi, mut y_lo, mut y_hi) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
-    for v in polygon {
+    let (mut x_lo, mut x_hi, mut y_lo, mut y_hi) = (polygon[0][0], polygon[0][0], polygon[0][1], polygon[0][1]);
+    for v in &polygon[1..] {
         (x_lo, x_hi, y_lo, y_hi) = (x_lo.min(v[0]), x_hi.max(v[0]), y_lo.min(v[1]), y_hi.max(v[1]));
     }
     // The pixel centres inside the bounding box.
@@ -231,45 +247,45 @@ fn cover(camera: &Camera, polygon: &[[f64; 2]], q: &[f64; 3], index: u32, invers
     if x0 > x1 || y0 > y1 {
         return;
     }
-    let next = |i: usize| if i + 1 == count { 0 } else { i + 1 };
-    let area: f64 = (0..count).map(|i| {
+    let next = |i: usize| if i + 1 == N { 0 } else { i + 1 };
+    let mut area = 0.0;
+    for i in 0..N {
         let (a, b) = (polygon[i], polygon[next(i)]);
-        a[0] * b[1] - a[1] * b[0]
-    }).sum();
+        area += a[0] * b[1] - a[1] * b[0];
+    }
     if area == 0.0 {
         return;
     }
+    let Some(q) = plane() else { return };
     // Edge i: E(x, y) = A·x + B·y + C > 0 inside (counter-clockwise in the area's sign); a pixel
-    // centre on an edge counts for top-left edges only, so two triangles sharing it do not both.
-    let mut edges = [([0.0; 3], false); 4];
-    for (i, edge) in edges.iter_mut().enumerate().take(count) {
-        let (a, b) = if area > 0.0 { (polygon[i], polygon[next(i)]) } else { (polygon[next(i)], polygon[i]) };
-        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-        *edge = ([-dy, dx, dy * a[0] - dx * a[1]], dy > 0.0 || (dy == 0.0 && dx < 0.0));
-    }
-    let edges = &edges[..count];
+    // centre on an edge counts for top-left edges only, so two triangles sharing it do not both:
+    // the test is E ≥ 0 there and E ≥ the least positive f64 (E > 0) elsewhere, one comparison.
+    let sign = if area > 0.0 { 1.0 } else { -1.0 };
+    let edges: [([f64; 3], f64); N] = std::array::from_fn(|i| {
+        let (a, b) = (polygon[i], polygon[next(i)]);
+        let (dx, dy) = (sign * (b[0] - a[0]), sign * (b[1] - a[1]));
+        let top_left = dy > 0.0 || (dy == 0.0 && dx < 0.0);
+        ([-dy, dx, dy * a[0] - dx * a[1]], if top_left { 0.0 } else { f64::from_bits(1) })
+    });
     for y in y0..=y1 {
         let fy = f64::from(y as i32);
         let row = y * w;
         // Per row, each edge's B·y + C once (the same products as a direct evaluation: exact ties stay exact).
-        let mut row_terms = [0.0; 4];
-        for (t, (e, _)) in row_terms.iter_mut().zip(edges) {
-            *t = e[1] * fy + e[2];
-        }
+        let row_terms: [f64; N] = std::array::from_fn(|k| edges[k].0[1] * fy + edges[k].0[2]);
         let q_row = q[1] * fy + q[2];
         for x in x0..=x1 {
             let fx = f64::from(x as i32);
-            let inside = edges.iter().zip(&row_terms).all(|((e, top_left), t)| {
-                let v = e[0] * fx + t;
-                v > 0.0 || (v == 0.0 && *top_left)
-            });
-            // Nearest wins: the largest 1/Z (0 where nothing was drawn yet).
-            let inv_z = q[0] * fx + q_row;
-            let i = row + x;
-            if inside && inv_z > inverse_depth[i] {
-                inverse_depth[i] = inv_z;
-                visible[i] = index;
+            let mut inside = true;
+            for k in 0..N {
+                let v = edges[k].0[0] * fx + row_terms[k];
+                inside &= v >= edges[k].1;
             }
+            let inv_z = q[0] * fx + q_row;
+            // Nearest wins (at equal f32 1/Z the later triangle): `nearest` packs (1/Z, index).
+            // Branch-free: in a small triangle's box, inside or not is a coin toss to a predictor.
+            let packed = u64::from((inv_z as f32).to_bits()) << 32 | u64::from(index);
+            let i = row + x;
+            nearest[i] = nearest[i].max(if inside && inv_z > 0.0 { packed } else { 0 });
         }
     }
 }
@@ -301,6 +317,13 @@ fn clip_near(p: [Vec3; 3], near: f64, out: &mut [Vec3; 4]) -> usize {
         }
     }
     count
+}
+
+/// RGB in `[0, 255]` rounded to bytes: adding 1.5·2²³ leaves the nearest integer (ties to even)
+/// in the low mantissa bits, one add and no saturating conversion per channel.
+fn to_bytes(c: Vec4) -> [u8; 3] {
+    let bits = (c + Vec4::splat(12_582_912.0)).to_array().map(f32::to_bits);
+    [bits[0] as u8, bits[1] as u8, bits[2] as u8]
 }
 
 fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
