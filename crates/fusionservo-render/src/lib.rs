@@ -11,6 +11,7 @@ pub mod camera;
 pub mod error;
 pub mod mesh;
 pub mod raster;
+mod scalar;
 
 pub use camera::Camera;
 pub use error::RenderError;

@@ -9,6 +9,7 @@ use glam::Vec4;
 
 use crate::camera::MAX_SIDE;
 use crate::error::RenderError;
+use crate::scalar::{cell, max, min};
 
 /// An RGB texture, `height × width × 3` bytes, sampled bilinearly with its edge texels repeated.
 #[derive(Debug, Clone, PartialEq)]
@@ -59,8 +60,8 @@ impl Texture {
     /// Bilinear sample at texel coordinates `(x, y)` (texel centres at integers), clamped to the
     /// texture's edge.
     pub fn sample(&self, x: f64, y: f64) -> Vec4 {
-        let x = x.max(0.0).min((self.width - 1) as f64);
-        let y = y.max(0.0).min((self.height - 1) as f64);
+        let x = min(max(x, 0.0), (self.width - 1) as f64);
+        let y = min(max(y, 0.0), (self.height - 1) as f64);
         let (x0, y0) = (cell(x), cell(y));
         let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
         let stride = self.width + 1;
@@ -68,13 +69,6 @@ impl Texture {
         let (top, bottom) = (&self.padded[i..i + 2], &self.padded[i + stride..i + stride + 2]);
         top[0].lerp(top[1], fx).lerp(bottom[0].lerp(bottom[1], fx), fy)
     }
-}
-
-/// The left texel of the 2×2 block that samples `v ∈ [0, side − 1]`: `v − ½` rounded by adding
-/// 1.5·2⁵², which leaves the integer in the low mantissa bits (no saturating conversion). An
-/// integer `v` may give `v − 1` (ties to even), whose block weighs `v` by 1: the same sample.
-fn cell(v: f64) -> usize {
-    ((v - 0.5 + 6_755_399_441_055_744.0).to_bits() & 0xffff_ffff) as usize
 }
 
 /// A triangle mesh in its own frame: vertex positions (metres), per-vertex texture coordinates

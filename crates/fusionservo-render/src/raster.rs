@@ -12,12 +12,12 @@
 
 use fusionservo_core::se3::{check_rigid, inverse, rotation};
 use fusionservo_core::{Mat4, Vec3};
-use glam::Vec4;
 use rayon::prelude::*;
 
 use crate::camera::Camera;
 use crate::error::RenderError;
 use crate::mesh::MeshScene;
+use crate::scalar::{first_at_or_above, max, min, to_bytes};
 
 /// One rendered view: `height×width×3` RGB, depth in metres along the optical axis (NaN where
 /// no surface is seen) and the id of the seen object (0 where none is).
@@ -124,8 +124,10 @@ pub fn render_into(
         let (pts, pix) = (&points[first_vertex[oi]..first_vertex[oi + 1]], &pixels[first_vertex[oi]..first_vertex[oi + 1]]);
         for (ti, tri) in object.mesh.triangles().iter().enumerate() {
             let index = first_triangle[oi] + ti as u32;
-            let corners = tri.map(|i| pix[i as usize]);
-            let p = || tri.map(|i| pts[i as usize]);
+            // Indexed by hand: `[T; 3]::map` here compiled to an out-of-line call per triangle.
+            let [a, b, c] = [tri[0] as usize, tri[1] as usize, tri[2] as usize];
+            let corners = [pix[a], pix[b], pix[c]];
+            let p = || [pts[a], pts[b], pts[c]];
             if corners.iter().all(|c| !c[0].is_nan()) {
                 cover(camera, &corners, || inverse_depth_plane(camera, &p()), index, &mut nearest);
                 continue;
@@ -157,8 +159,9 @@ pub fn render_into(
         for (tri, s) in object.mesh.triangles().iter().zip(&mut slot[tris]) {
             if *s == 0 {
                 *s = setups.len() as u32;
-                let p = tri.map(|k| points[first_vertex[oi] + k as usize]);
-                setups.push(shading_setup(camera, &p, tri.map(|k| object.mesh.texcoords()[k as usize]), light));
+                let [a, b, c] = [tri[0] as usize, tri[1] as usize, tri[2] as usize];
+                let (v, t) = (&points[first_vertex[oi]..], object.mesh.texcoords());
+                setups.push(shading_setup(camera, &[v[a], v[b], v[c]], [t[a], t[b], t[c]], light));
             }
         }
     }
@@ -190,6 +193,7 @@ pub fn render_into(
 
 /// `q` with `1/Z = q·(u, v, 1)` on the triangle's plane (module docs), or `None` for a
 /// degenerate triangle or one whose plane passes through the camera centre (seen edge-on).
+#[inline(always)] // once per drawn triangle: an out-of-line call and its Option in memory cost ~10 %
 fn inverse_depth_plane(camera: &Camera, p: &[Vec3; 3]) -> Option<[f64; 3]> {
     let (e1, e2) = (p[1] - p[0], p[2] - p[0]);
     let n = e1.cross(&e2);
@@ -236,14 +240,14 @@ fn cover<const N: usize>(
     let (w, h) = (camera.width(), camera.height());
     let (mut x_lo, mut x_hi, mut y_lo, mut y_hi) = (polygon[0][0], polygon[0][0], polygon[0][1], polygon[0][1]);
     for v in &polygon[1..] {
-        (x_lo, x_hi, y_lo, y_hi) = (x_lo.min(v[0]), x_hi.max(v[0]), y_lo.min(v[1]), y_hi.max(v[1]));
+        (x_lo, x_hi, y_lo, y_hi) = (min(x_lo, v[0]), max(x_hi, v[0]), min(y_lo, v[1]), max(y_hi, v[1]));
     }
     // The pixel centres inside the bounding box.
     if !(x_hi >= 0.0 && y_hi >= 0.0 && x_lo <= (w - 1) as f64 && y_lo <= (h - 1) as f64) {
         return;
     }
-    let (x0, x1) = (first_at_or_above(x_lo), x_hi.min((w - 1) as f64) as i32 as usize);
-    let (y0, y1) = (first_at_or_above(y_lo), y_hi.min((h - 1) as f64) as i32 as usize);
+    let (x0, x1) = (first_at_or_above(x_lo), min(x_hi, (w - 1) as f64) as i32 as usize);
+    let (y0, y1) = (first_at_or_above(y_lo), min(y_hi, (h - 1) as f64) as i32 as usize);
     if x0 > x1 || y0 > y1 {
         return;
     }
@@ -260,18 +264,23 @@ fn cover<const N: usize>(
     // Edge i: E(x, y) = A·x + B·y + C > 0 inside (counter-clockwise in the area's sign); a pixel
     // centre on an edge counts for top-left edges only, so two triangles sharing it do not both:
     // the test is E ≥ 0 there and E ≥ the least positive f64 (E > 0) elsewhere, one comparison.
+    // Filled by loops: `std::array::from_fn` compiled to an out-of-line call here.
     let sign = if area > 0.0 { 1.0 } else { -1.0 };
-    let edges: [([f64; 3], f64); N] = std::array::from_fn(|i| {
+    let mut edges = [([0.0; 3], 0.0); N];
+    for (i, edge) in edges.iter_mut().enumerate() {
         let (a, b) = (polygon[i], polygon[next(i)]);
         let (dx, dy) = (sign * (b[0] - a[0]), sign * (b[1] - a[1]));
         let top_left = dy > 0.0 || (dy == 0.0 && dx < 0.0);
-        ([-dy, dx, dy * a[0] - dx * a[1]], if top_left { 0.0 } else { f64::from_bits(1) })
-    });
+        *edge = ([-dy, dx, dy * a[0] - dx * a[1]], if top_left { 0.0 } else { f64::from_bits(1) });
+    }
     for y in y0..=y1 {
         let fy = f64::from(y as i32);
         let row = y * w;
         // Per row, each edge's B·y + C once (the same products as a direct evaluation: exact ties stay exact).
-        let row_terms: [f64; N] = std::array::from_fn(|k| edges[k].0[1] * fy + edges[k].0[2]);
+        let mut row_terms = [0.0; N];
+        for (t, (e, _)) in row_terms.iter_mut().zip(&edges) {
+            *t = e[1] * fy + e[2];
+        }
         let q_row = q[1] * fy + q[2];
         for x in x0..=x1 {
             let fx = f64::from(x as i32);
@@ -288,15 +297,6 @@ fn cover<const N: usize>(
             nearest[i] = nearest[i].max(if inside && inv_z > 0.0 { packed } else { 0 });
         }
     }
-}
-
-/// The smallest integer ≥ `v`, and 0 for `v < 0` (no libm call: this runs per triangle).
-fn first_at_or_above(v: f64) -> usize {
-    if v <= 0.0 {
-        return 0;
-    }
-    let t = v as i32; // v < 2^15 here (an image side): i32 converts in one instruction
-    (if f64::from(t) < v { t + 1 } else { t }) as usize
 }
 
 /// The part of triangle `p` with `Z ≥ near` (Sutherland–Hodgman against one plane): 0, 3 or 4
@@ -317,13 +317,6 @@ fn clip_near(p: [Vec3; 3], near: f64, out: &mut [Vec3; 4]) -> usize {
         }
     }
     count
-}
-
-/// RGB in `[0, 255]` rounded to bytes: adding 1.5·2²³ leaves the nearest integer (ties to even)
-/// in the low mantissa bits, one add and no saturating conversion per channel.
-fn to_bytes(c: Vec4) -> [u8; 3] {
-    let bits = (c + Vec4::splat(12_582_912.0)).to_array().map(f32::to_bits);
-    [bits[0] as u8, bits[1] as u8, bits[2] as u8]
 }
 
 fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
