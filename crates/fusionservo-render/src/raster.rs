@@ -13,6 +13,7 @@
 use fusionservo_core::se3::{check_rigid, inverse, rotation};
 use fusionservo_core::{Mat4, Vec3};
 use rayon::prelude::*;
+use std::cell::RefCell;
 
 use crate::camera::Camera;
 use crate::error::RenderError;
@@ -103,14 +104,38 @@ pub fn render_into(
     mask: &mut [u16],
 ) -> Result<(), RenderError> {
     check_pose(scene, w_t_c)?;
+    SCRATCH.with_borrow_mut(|scratch| draw(scene, camera, w_t_c, rgb, depth, mask, scratch));
+    Ok(())
+}
+
+/// Per-thread buffers a frame needs besides its outputs, kept from frame to frame: no
+/// allocation and no page faults per frame (a batch's views share each thread's).
+#[derive(Default)]
+struct Scratch {
+    nearest: Vec<u64>,
+    points: Vec<Vec3>,
+    pixels: Vec<[f64; 2]>,
+    slot: Vec<u32>,
+    setups: Vec<Setup>,
+}
+
+thread_local! {
+    static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
+}
+
+fn draw(scene: &MeshScene, camera: &Camera, w_t_c: &Mat4, rgb: &mut [u8], depth: &mut [f32], mask: &mut [u16], scratch: &mut Scratch) {
+    let Scratch { nearest, points, pixels, slot, setups } = scratch;
     let (w, h) = (camera.width(), camera.height());
     // Per pixel, the nearest surface so far: its 1/Z as f32 bits (positive floats order as their
     // bits: the nearest has the largest) above the global index of its triangle (objects' triangles
     // in order), so one integer max is the z-test; 0 where nothing is drawn.
-    let mut nearest = vec![0u64; w * h];
+    nearest.clear();
+    nearest.resize(w * h, 0);
     let c_t_w = inverse(w_t_c);
     // Every object's vertices in camera coordinates, and their pixels (projected once per vertex).
-    let (mut points, mut pixels, mut first_vertex, mut first_triangle) = (Vec::new(), Vec::new(), vec![0], vec![0u32]);
+    points.clear();
+    pixels.clear();
+    let (mut first_vertex, mut first_triangle) = (vec![0], vec![0u32]);
     for object in scene.objects() {
         let c_t_o = c_t_w * object.pose;
         let (r, t) = (c_t_o.fixed_view::<3, 3>(0, 0), c_t_o.fixed_view::<3, 1>(0, 3));
@@ -129,18 +154,18 @@ pub fn render_into(
             let corners = [pix[a], pix[b], pix[c]];
             let p = || [pts[a], pts[b], pts[c]];
             if corners.iter().all(|c| !c[0].is_nan()) {
-                cover(camera, &corners, || inverse_depth_plane(camera, &p()), index, &mut nearest);
+                cover(camera, &corners, || inverse_depth_plane(camera, &p()), index, nearest);
                 continue;
             }
             let mut clipped = [Vec3::zeros(); 4];
             match clip_near(p(), scene.near(), &mut clipped) {
                 3 => {
                     let polygon = [0, 1, 2].map(|k| camera.project(&clipped[k]));
-                    cover(camera, &polygon, || inverse_depth_plane(camera, &p()), index, &mut nearest);
+                    cover(camera, &polygon, || inverse_depth_plane(camera, &p()), index, nearest);
                 }
                 4 => {
                     let polygon = [0, 1, 2, 3].map(|k| camera.project(&clipped[k]));
-                    cover(camera, &polygon, || inverse_depth_plane(camera, &p()), index, &mut nearest);
+                    cover(camera, &polygon, || inverse_depth_plane(camera, &p()), index, nearest);
                 }
                 _ => {}
             }
@@ -149,11 +174,12 @@ pub fn render_into(
     // Shading: one setup per visible triangle (those some pixel shows, marked first), in
     // triangle order, so that the pixel loop below reads its setup without a branch.
     let light = scene.light().map(|l| (rotation(&c_t_w) * l.direction_world, l.ambient));
-    let mut slot = vec![u32::MAX; first_triangle[first_triangle.len() - 1] as usize];
+    slot.clear();
+    slot.resize(first_triangle[first_triangle.len() - 1] as usize, u32::MAX);
     for &n in nearest.iter().filter(|&&n| n != 0) {
         slot[n as u32 as usize] = 0;
     }
-    let mut setups: Vec<Setup> = Vec::new();
+    setups.clear();
     for (oi, object) in scene.objects().iter().enumerate() {
         let tris = first_triangle[oi] as usize..first_triangle[oi + 1] as usize;
         for (tri, s) in object.mesh.triangles().iter().zip(&mut slot[tris]) {
@@ -188,7 +214,6 @@ pub fn render_into(
             mask[i] = object.id;
         }
     }
-    Ok(())
 }
 
 /// `q` with `1/Z = q·(u, v, 1)` on the triangle's plane (module docs), or `None` for a
