@@ -8,9 +8,11 @@ it has at least ``--triangles`` triangles or fewer, seen through its left camera
 (a) one frame per call (the servo loop's case, one thread), (b) all frames in one batched call
 (both cores), (c) pybullet's TinyRenderer (``getCameraImage(..., renderer=ER_TINY_RENDERER)``,
 RGB + depth + segmentation, as ours gives) on the same vertices, texture coordinates and
-texture, when pybullet is installed (``pip install pybullet``: a benchmark dependency only).
-Targets (issue 13): batched ≥ 1,000 frames/s at 227×227 for 20k triangles on 2 cores, and
-≥ 10× TinyRenderer's frames/s.
+texture, when pybullet is installed (``pip install pybullet``: a benchmark dependency only);
+(d) the UR5 servo loop with PBVS, one episode of ``--loop-steps`` steps (one thread), on
+``rgbd:motorcycle`` at ``size`` (its default mesh) and on the planar ``builtin:coffee``.
+Targets (issue 13): batched ≥ 1,000 frames/s at 227×227 for 20k triangles on 2 cores,
+≥ 10× TinyRenderer's frames/s, and the loop on a mesh scene ≥ 1,000 steps/s.
 """
 
 from __future__ import annotations
@@ -25,7 +27,9 @@ import numpy as np
 from _timing import best
 from fusionservo import _core
 from fusionservo import geometry as g
-from fusionservo.data.mesh_scene import grid_mesh, motorcycle, motorcycle_capture
+from fusionservo.data.mesh_scene import MeshScene, grid_mesh, motorcycle, motorcycle_capture
+from fusionservo.data.scene import Scene
+from fusionservo.loop.servo import LoopSettings, run_episodes, start_poses
 
 
 def scaled_camera(K: np.ndarray, src_w: int, size: int) -> np.ndarray:
@@ -79,6 +83,7 @@ def main() -> None:
     ap.add_argument("--triangles", type=int, default=20000)
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--loop-steps", type=int, default=300)
     args = ap.parse_args()
 
     cap = motorcycle_capture()
@@ -118,6 +123,23 @@ def main() -> None:
                    "ratio_single_over_tiny": t_tiny / single}
         print(f"pybullet TinyRenderer: {1 / t_tiny:.0f} frames/s; ours batched {t_tiny / batched:.1f}×, "
               f"one at a time {t_tiny / single:.1f}× (target ≥ 10×)")
+    def loop_steps_per_s(s) -> float:
+        settings = LoopSettings(max_steps=args.loop_steps, converge_twist=0.0)
+        starts = start_poses(s, 1, 1000)
+
+        def episode():
+            (r,) = run_episodes(s, "pbvs", starts, lam=0.25, settings=settings)
+            assert len(r.time) - 1 == args.loop_steps
+
+        return args.loop_steps / best(episode, args.repeat)
+
+    moto = MeshScene.load("rgbd:motorcycle", args.size)
+    result["loop_mesh_triangles"] = moto.objects[0].mesh.n_triangles
+    result["loop_steps_per_s_mesh"] = loop_steps_per_s(moto)
+    result["loop_steps_per_s_planar"] = loop_steps_per_s(Scene.load("builtin:coffee", args.size))
+    print(f"servo loop, PBVS: {result['loop_steps_per_s_mesh']:.0f} steps/s on rgbd:motorcycle "
+          f"({result['loop_mesh_triangles']} triangles), {result['loop_steps_per_s_planar']:.0f} on planar coffee "
+          "(target ≥ 1,000 on the mesh)")
     print(json.dumps(result))
 
 
