@@ -46,7 +46,7 @@ struct Setup {
 pub fn render(scene: &MeshScene, camera: &Camera, w_t_c: &Mat4) -> Result<Frame, RenderError> {
     let n = camera.width() * camera.height();
     let mut frame = Frame { rgb: vec![0; n * 3], depth: vec![0.0; n], mask: vec![0; n] };
-    render_into(scene, camera, w_t_c, &mut frame.rgb, &mut frame.depth, &mut frame.mask)?;
+    render_into(scene, camera, w_t_c, &mut frame.rgb, Some(&mut frame.depth), Some(&mut frame.mask))?;
     Ok(frame)
 }
 
@@ -79,7 +79,7 @@ pub fn render_batch(
         .zip(depth.par_chunks_mut(n))
         .zip(mask.par_chunks_mut(n))
         .zip(poses.par_iter())
-        .try_for_each(|(((rgb, depth), mask), pose)| render_into(scene, camera, pose, rgb, depth, mask))
+        .try_for_each(|(((rgb, depth), mask), pose)| render_into(scene, camera, pose, rgb, Some(depth), Some(mask)))
 }
 
 fn check_pose(scene: &MeshScene, w_t_c: &Mat4) -> Result<(), RenderError> {
@@ -94,15 +94,27 @@ fn check_pose(scene: &MeshScene, w_t_c: &Mat4) -> Result<(), RenderError> {
     Ok(())
 }
 
-/// [`render`] into caller-owned buffers of one view.
+/// [`render`] into caller-owned buffers of one view; depth and mask only where asked for (the
+/// servo loop's colour-only steps skip them).
 pub fn render_into(
     scene: &MeshScene,
     camera: &Camera,
     w_t_c: &Mat4,
     rgb: &mut [u8],
-    depth: &mut [f32],
-    mask: &mut [u16],
+    depth: Option<&mut [f32]>,
+    mask: Option<&mut [u16]>,
 ) -> Result<(), RenderError> {
+    let n = camera.width() * camera.height();
+    let (depth_len, mask_len) = (depth.as_ref().map_or(n, |d| d.len()), mask.as_ref().map_or(n, |m| m.len()));
+    if rgb.len() != n * 3 || depth_len != n || mask_len != n {
+        return Err(RenderError::InvalidCamera(format!(
+            "a {}×{} view needs {} RGB bytes and {n} depths and mask values, got {}, {depth_len} and {mask_len}",
+            camera.width(),
+            camera.height(),
+            n * 3,
+            rgb.len()
+        )));
+    }
     check_pose(scene, w_t_c)?;
     SCRATCH.with_borrow_mut(|scratch| draw(scene, camera, w_t_c, rgb, depth, mask, scratch));
     Ok(())
@@ -123,7 +135,15 @@ thread_local! {
     static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
 }
 
-fn draw(scene: &MeshScene, camera: &Camera, w_t_c: &Mat4, rgb: &mut [u8], depth: &mut [f32], mask: &mut [u16], scratch: &mut Scratch) {
+fn draw(
+    scene: &MeshScene,
+    camera: &Camera,
+    w_t_c: &Mat4,
+    rgb: &mut [u8],
+    mut depth: Option<&mut [f32]>,
+    mut mask: Option<&mut [u16]>,
+    scratch: &mut Scratch,
+) {
     let Scratch { nearest, points, pixels, slot, setups } = scratch;
     let (w, h) = (camera.width(), camera.height());
     // Per pixel, the nearest surface so far: its 1/Z as f32 bits (positive floats order as their
@@ -198,8 +218,12 @@ fn draw(scene: &MeshScene, camera: &Camera, w_t_c: &Mat4, rgb: &mut [u8], depth:
             let i = y * w + x;
             if nearest[i] == 0 {
                 rgb[i * 3..i * 3 + 3].copy_from_slice(&fill);
-                depth[i] = f32::NAN;
-                mask[i] = 0;
+                if let Some(d) = depth.as_deref_mut() {
+                    d[i] = f32::NAN;
+                }
+                if let Some(m) = mask.as_deref_mut() {
+                    m[i] = 0;
+                }
                 continue;
             }
             let v = nearest[i] as u32; // the low half: the triangle
@@ -210,8 +234,12 @@ fn draw(scene: &MeshScene, camera: &Camera, w_t_c: &Mat4, rgb: &mut [u8], depth:
             let z = 1.0 / dot(setup.q, p);
             let colour = object.mesh.texture().sample(z * dot(setup.g[0], p), z * dot(setup.g[1], p)) * setup.shade;
             rgb[i * 3..i * 3 + 3].copy_from_slice(&to_bytes(colour));
-            depth[i] = z as f32;
-            mask[i] = object.id;
+            if let Some(d) = depth.as_deref_mut() {
+                d[i] = z as f32;
+            }
+            if let Some(m) = mask.as_deref_mut() {
+                m[i] = object.id;
+            }
         }
     }
 }

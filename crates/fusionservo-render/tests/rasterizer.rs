@@ -6,7 +6,7 @@ use std::sync::Arc;
 use fusionservo_core::se3::{from_parts, inverse, pose_to_matrix};
 use fusionservo_core::{Mat3, Mat4, Vec3, Vec6};
 use fusionservo_render::mesh::Light;
-use fusionservo_render::raster::render_batch;
+use fusionservo_render::raster::{render_batch, render_into};
 use fusionservo_render::{render, Camera, Frame, Mesh, MeshScene, RenderError, SceneObject, Texture};
 use fusionservo_vision::planar_scene::PlanarScene;
 use proptest::prelude::*;
@@ -223,6 +223,22 @@ fn frames_are_deterministic_and_a_batch_equals_single_views() {
                               mask: mask[i * n..(i + 1) * n].to_vec() };
         assert!(same(&f, &batched), "view {i} of the batch differs from the single view");
     }
+}
+
+#[test]
+fn colour_alone_equals_the_full_frame_and_wrong_buffers_are_refused() {
+    let scene = single(plane_mesh(pattern(W, H)));
+    let pose = near_pose([0.003, -0.002, 0.01, 0.02, -0.01, 0.1]);
+    let full = render(&scene, &camera(), &pose).unwrap();
+    let mut rgb = vec![0u8; W * H * 3];
+    render_into(&scene, &camera(), &pose, &mut rgb, None, None).unwrap();
+    assert_eq!(rgb, full.rgb);
+    let mut depth = vec![0f32; W * H];
+    render_into(&scene, &camera(), &pose, &mut rgb, Some(&mut depth), None).unwrap();
+    assert_eq!(depth.iter().map(|z| z.to_bits()).collect::<Vec<_>>(), full.depth.iter().map(|z| z.to_bits()).collect::<Vec<_>>());
+    let mut short = vec![0f32; W * H - 1];
+    let err = render_into(&scene, &camera(), &pose, &mut rgb, Some(&mut short), None).unwrap_err().to_string();
+    assert!(err.contains(&format!("{} depths", W * H)), "{err}");
 }
 
 #[test]

@@ -108,12 +108,10 @@ impl SceneView for MeshView {
         self.camera.k()
     }
     fn render(&self, w_t_c: &Mat4, out: &mut [u8]) -> Result<(), String> {
-        let mut depth = vec![0.0; self.width() * self.height()];
-        self.render_depth(w_t_c, out, &mut depth).map(|_| ())
+        raster::render_into(&self.scene, &self.camera, w_t_c, out, None, None).map_err(|e| e.to_string())
     }
     fn render_depth(&self, w_t_c: &Mat4, rgb: &mut [u8], depth: &mut [f32]) -> Result<bool, String> {
-        let mut mask = vec![0; self.width() * self.height()];
-        raster::render_into(&self.scene, &self.camera, w_t_c, rgb, depth, &mut mask).map_err(|e| e.to_string())?;
+        raster::render_into(&self.scene, &self.camera, w_t_c, rgb, Some(depth), None).map_err(|e| e.to_string())?;
         Ok(true)
     }
     fn target(&self) -> (Vec3, Vec3) {
