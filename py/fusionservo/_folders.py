@@ -22,6 +22,7 @@ KINDS: dict[str, tuple[str, tuple[str, ...]]] = {
     "servo report": ("summary.json", ("scenario", "settings", "episodes", "aggregate")),
     "demo report": ("summary.json", ("budget", "stages", "servo")),
     "ablation": ("ablation.json", ("rows",)),
+    "demonstrations": ("demos.json", ("format_version", "task", "demos")),
 }
 #: Hidden file a command writes first into a folder it fills over a long job (a report, an
 #: ablation), so that an interrupted folder is still recognized as its own by the rerun.

@@ -57,6 +57,19 @@ def _generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _demos(args: argparse.Namespace) -> int:
+    from ..data.demos import DemoSettings, generate_demos
+
+    rows, cols = _grid(args.size, "--size")
+    settings = DemoSettings(size=(rows, cols), fps=args.fps, frames=args.frames, seed=args.seed, baseline_m=args.baseline,
+                            localization_noise=args.localization_noise)
+    demos = generate_demos(args.out, args.task, settings, overwrite=args.overwrite, progress=not args.quiet)
+    print(json.dumps({"out": str(demos.root), "task": args.task, "frames": [d.info["frames"] for d in demos.demos],
+                      "size": demos.meta["size"], "fps": demos.meta["fps"],
+                      "previews": [str(demos.root / d.info["folder"] / "montage.png") for d in demos.demos]}, indent=2))
+    return 0
+
+
 def _maps(args: argparse.Namespace) -> int:
     import time
 
@@ -97,11 +110,11 @@ def _servo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _grid(text: str) -> tuple[int, int]:
+def _grid(text: str, what: str = "--grid") -> tuple[int, int]:
     try:
         rows, cols = (int(v) for v in text.lower().split("x"))
     except ValueError:
-        raise ValueError(f"--grid must be ROWSxCOLS like 12x16, got {text!r}") from None
+        raise ValueError(f"{what} must be ROWSxCOLS like 12x16, got {text!r}") from None
     return rows, cols
 
 
@@ -153,6 +166,23 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--quiet", action="store_true", help="no progress bar")
     gen.add_argument("--out", required=True, help="dataset folder")
     gen.set_defaults(func=_generate)
+
+    from ..data.demos import DEFAULT_BASELINE_M, DEFAULT_FPS, TASKS
+
+    dm = sub.add_parser("demos", help="render seed 002's RGB-D stereo demonstrations of a table-top task, seen from three robot poses")
+    dm.add_argument("--task", required=True, choices=TASKS, help="; ".join(f"{k}: {t.description}" for k, t in TASKS.items()))
+    dm.add_argument("--frames", type=int, help="frames over the three demonstrations (default the seed's: 623 flip-box, "
+                                               "1253 sweep, 600 for the others)")
+    dm.add_argument("--size", default="168x384", help="image HxW in px (default 168x384, the seed's)")
+    dm.add_argument("--fps", type=float, default=DEFAULT_FPS, help="frame rate (default 30)")
+    dm.add_argument("--baseline", type=float, default=DEFAULT_BASELINE_M, help="stereo baseline in m (default 0.12)")
+    dm.add_argument("--localization-noise", type=lambda t: _floats(t, 2, "--localization-noise"), default=(0.0, 0.0),
+                    help="σ of the measured base pose g_wr: metres,radians (default 0,0: exact)")
+    dm.add_argument("--seed", type=int, default=0, help="seed of the path noise, viewpoints and sensor (default 0)")
+    dm.add_argument("--overwrite", action="store_true", help="replace demonstrations made with other parameters")
+    dm.add_argument("--quiet", action="store_true", help="no progress bar")
+    dm.add_argument("--out", required=True, help="demonstrations folder")
+    dm.set_defaults(func=_demos)
 
     from ..maps import KINDS
 

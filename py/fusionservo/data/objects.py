@@ -30,6 +30,8 @@ from .procedural import dead_leaves
 BLOCK_SIZE = (0.05, 0.05, 0.05)
 BOX_SIZE = (0.20, 0.14, 0.10)
 TEXTURE_SIDE = 128
+#: The light of :func:`tabletop` scenes: from above and behind the default camera, 40 % ambient.
+LIGHT_DIRECTION, AMBIENT = (0.3, -0.4, 0.866), 0.4
 #: Faces of an axis-aligned unit cube: (normal axis, sign) and its four corners counter-clockwise
 #: seen from outside, as (±1, ±1, ±1) multipliers of the half-sizes.
 _FACES = [
@@ -118,11 +120,12 @@ def table(side: float = 1.2, seed: int = 0) -> "_core.Mesh":
 
 
 def tabletop(objects: list[tuple["_core.Mesh", np.ndarray]], K: np.ndarray, size: tuple[int, int],
-             reference_pose=(0.0, -0.6, 0.5, -2.2655, 0.0, 0.0), table_side: float = 1.2, light_direction=(0.3, -0.4, 0.866),
-             ambient: float = 0.4) -> MeshScene:
+             reference_pose=(0.0, -0.6, 0.5, -2.2655, 0.0, 0.0), table_side: float = 1.2, light_direction=LIGHT_DIRECTION,
+             ambient: float = AMBIENT, table_mesh: "_core.Mesh | None" = None) -> MeshScene:
     """The table (id 1) and ``objects`` as ``(mesh, wTo)`` (ids 2, 3, …), lit from above; the
-    default reference camera looks at the table centre from 0.6 m away and 0.5 m up."""
-    table_obj = MeshObject(table(table_side), np.eye(4), 1)
+    default reference camera looks at the table centre from 0.6 m away and 0.5 m up.
+    ``table_mesh``: a :func:`table` built once, for many scenes (a video's frames)."""
+    table_obj = MeshObject(table(table_side) if table_mesh is None else table_mesh, np.eye(4), 1)
     posed = [MeshObject(m, np.asarray(p, np.float64), i + 2) for i, (m, p) in enumerate(objects)]
     d = np.asarray(light_direction, np.float64)
     return MeshScene("tabletop", [table_obj, *posed], K, size, reference_pose, fill=(40, 40, 40),
