@@ -1,0 +1,140 @@
+"""Seed 002's geometry in torch against independent references: the SE(3) exponential against the
+Rust one, the warp of eqs. 2–4 against the scene engine's rendered depth of the next frame, and
+the losses' values and gradients at and away from the true poses."""
+
+import numpy as np
+import pytest
+import torch
+
+from fusionservo import geometry as g
+from fusionservo.data.demos import DemoSettings, camera_matrix, generate_demos
+from fusionservo.se3.lie import inverse, se3_exp
+from fusionservo.se3.losses import autoencoder_loss, depth_loss, volume_box, volume_loss
+from fusionservo.se3.warp import moved_points, pair_losses, project, sample, backproject
+
+
+def test_the_exponential_matches_the_rust_one_at_every_angle():
+    rng = np.random.default_rng(0)
+    xi = rng.normal(0, 1, (64, 6))
+    xi[:8, 3:] *= 1e-7  # below the Taylor switch
+    xi[8:16, 3:] *= 1e-3 / np.linalg.norm(xi[8:16, 3:], axis=1, keepdims=True)  # at it
+    xi[16:20, 3:] = 0
+    xi[20:24, 3:] *= 3.0 / np.linalg.norm(xi[20:24, 3:], axis=1, keepdims=True)  # near π
+    ours = se3_exp(torch.tensor(xi)).numpy()
+    np.testing.assert_allclose(ours, g.se3_exp(xi), atol=1e-12)
+    np.testing.assert_allclose((torch.tensor(ours) @ inverse(torch.tensor(ours))).numpy(), np.broadcast_to(np.eye(4), ours.shape), atol=1e-12)
+    with pytest.raises(ValueError, match=r"twists must be \(\.\.\., 6\)"):
+        se3_exp(torch.zeros(3, 5))
+
+
+def test_the_exponential_has_finite_exact_gradients_at_zero_rotation():
+    for scale in (0.0, 1e-5, 0.5):
+        xi = torch.tensor([[0.1, -0.2, 0.3, scale, -scale, 0.5 * scale]], dtype=torch.float64, requires_grad=True)
+        assert torch.autograd.gradcheck(se3_exp, (xi,), eps=1e-6, atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def box_pair(tmp_path_factory):
+    """Two consecutive frames of the flipping box, rendered exactly (no sensor model), with their
+    ground-truth cTo."""
+    d = generate_demos(tmp_path_factory.mktemp("se3") / "flip", "flip-box", DemoSettings(size=(96, 192), frames=180), progress=False)
+    demo = d.demos[1]
+    t = int(np.argmin(np.abs(np.asarray(demo.phase) - 1.5 / 8)))  # amid the first quarter roll: ≈ 0.1 rad per frame
+    g_cw = np.linalg.inv(demo.g_wc)
+    frames = []
+    for k in (t, t + 1):
+        view = d.scene(1, k).render_rgbd(demo.g_wc)
+        cTo = g_cw @ np.asarray(demo.object_poses[k, 0])
+        frames.append((view, cTo))
+    return frames, torch.tensor(np.asarray(d.K))
+
+
+def _tensors(frames):
+    rgb = tuple(torch.tensor(v.rgb, dtype=torch.float64).permute(2, 0, 1)[None] / 255 for v, _ in frames)
+    depth = tuple(torch.tensor(v.depth, dtype=torch.float64)[None] for v, _ in frames)
+    mask = tuple(torch.tensor(v.mask == 2)[None] for v, _ in frames)
+    poses = tuple(torch.tensor(p)[None] for _, p in frames)
+    return rgb, depth, mask, poses
+
+
+def test_the_corrected_warp_lands_each_object_pixel_on_the_same_point_of_the_next_frame(box_pair):
+    frames, K = box_pair
+    rgb, depth, mask, poses = _tensors(frames)
+    X = backproject(torch.nan_to_num(depth[0]), K)
+    uv, z1 = project(moved_points(X, poses[0], poses[1]), K)
+    # The next frame's rendered depth at (u', v'), where all four neighbours show the box: the
+    # same point of the box, so the same depth (the renderer intersects rays with its faces).
+    inside = sample(mask[1][:, None].double(), uv)[0, 0] > 1 - 1e-9
+    sel = mask[0][0] & inside & (z1[0] > 0)
+    assert sel.sum() > 200
+    seen = sample(torch.nan_to_num(depth[1])[:, None], uv)[0, 0]
+    gap = (seen - z1[0])[sel]
+    err = gap.abs()
+    # Most land on the same point; the rest went behind the box's own nearer faces as it rolled
+    # (seen nearer than the point), never in front of a surface.
+    assert (err < 1e-3).float().mean() > 0.95 and err.median() < 1e-6, (err.median(), (err < 1e-3).float().mean())
+    assert gap.max() < 1e-3
+    # The warp as printed in eq. 3 (g_{o_t o_{t+1}}⁻¹·X with g_{o_t o_{t+1}} = g_t⁻¹·g_{t+1}) misses.
+    printed = inverse(inverse(poses[0]) @ poses[1])
+    Xp = torch.einsum("bij,bhwj->bhwi", printed[:, :3, :3], X) + printed[:, None, None, :3, 3]
+    _, zp = project(Xp, K)
+    assert (zp[0] - z1[0])[sel].abs().median() > 50 * err.median()
+
+
+def test_photometric_and_depth_losses_are_least_at_the_true_poses(box_pair):
+    frames, K = box_pair
+    rgb, depth, mask, poses = _tensors(frames)
+    true = pair_losses(rgb, depth, mask, poses, K)
+    direction = torch.tensor([[0.01, -0.006, 0.004, 0.03, 0.02, -0.025]], dtype=torch.float64)
+    last = true
+    for step in (0.5, 1.0, 2.0):
+        wrong = poses[1] @ se3_exp(step * direction)
+        photo, consis = pair_losses(rgb, depth, mask, (poses[0], wrong), K)
+        assert photo > last[0] and consis > last[1]
+        last = (photo, consis)
+    # At the truth what remains is the box's self-occlusion as it rolls (eq. 6 has no occlusion term).
+    assert last[1] > 1.5 * true[1] and last[0] > 1.5 * true[0]
+
+
+def test_the_losses_give_finite_gradients_with_missing_depth(box_pair):
+    frames, K = box_pair
+    rgb, depth, mask, poses = _tensors(frames)
+    holes = tuple(torch.where(torch.rand_like(d, generator=None) < 0.2, torch.nan, d) for d in depth)
+    xi = torch.zeros(1, 6, dtype=torch.float64, requires_grad=True)
+    photo, consis = pair_losses(rgb, holes, mask, (poses[0], poses[1] @ se3_exp(xi)), K)
+    (photo + consis).backward()
+    assert torch.isfinite(xi.grad).all() and xi.grad.abs().sum() > 0
+
+
+def test_the_volume_loss_is_zero_inside_the_box_and_quadratic_outside():
+    lo, hi = torch.tensor([[0.0, -0.1, 0.5]]), torch.tensor([[0.2, 0.1, 0.7]])
+    assert volume_loss(torch.tensor([[0.1, 0.0, 0.6]]), lo, hi) == 0
+    assert volume_loss(torch.tensor([[0.1, 0.0, 0.5]]), lo, hi) == 0  # ζ_min belongs to the box (eq. 9)
+    for d in (0.01, 0.05, 0.2):
+        assert torch.isclose(volume_loss(torch.tensor([[0.2 + d, 0.0, 0.6]]), lo, hi), torch.tensor(d**2))
+        assert torch.isclose(volume_loss(torch.tensor([[0.1, -0.1 - d, 0.7 + d]]), lo, hi), torch.tensor(2 * d**2))
+
+
+def test_the_volume_box_encloses_the_masks_point_cloud_with_its_margin():
+    K = torch.tensor(camera_matrix((20, 40)))
+    depth = torch.full((1, 20, 40), 1.0)
+    depth[0, 5:10, 10:20] = 0.8
+    mask = torch.zeros(1, 20, 40, dtype=torch.bool)
+    mask[0, 5:10, 10:20] = True
+    depth[0, 5, 10] = torch.nan  # unknown depth does not widen the box
+    lo, hi = volume_box(depth, mask, K, margin=0.01)
+    X = backproject(depth, K)[0][mask[0] & torch.isfinite(depth[0])]
+    torch.testing.assert_close(lo[0], X.amin(0) - 0.01)
+    torch.testing.assert_close(hi[0], X.amax(0) + 0.01)
+    with pytest.raises(ValueError, match=r"frames \[0\] have no mask pixel with known depth"):
+        volume_box(torch.full((1, 20, 40), torch.nan), mask, K)
+
+
+def test_the_reconstruction_losses_skip_missing_depth():
+    depth = torch.tensor([[[1.0, torch.nan], [2.0, 3.0]]])
+    d_hat = torch.tensor([[[1.5, 9.0], [2.0, 2.0]]], requires_grad=True)
+    loss = depth_loss(depth, d_hat)
+    assert torch.isclose(loss, torch.tensor((0.25 + 0 + 1.0) / 3))
+    loss.backward()
+    assert torch.isfinite(d_hat.grad).all() and d_hat.grad[0, 0, 1] == 0
+    assert autoencoder_loss(torch.ones(1, 3, 2, 2), torch.zeros(1, 3, 2, 2)) == 1
