@@ -138,3 +138,37 @@ def test_the_reconstruction_losses_skip_missing_depth():
     loss.backward()
     assert torch.isfinite(d_hat.grad).all() and d_hat.grad[0, 0, 1] == 0
     assert autoencoder_loss(torch.ones(1, 3, 2, 2), torch.zeros(1, 3, 2, 2)) == 1
+
+
+def test_a_short_siamese_training_lowers_the_loss_and_repeats_exactly(tmp_path):
+    from fusionservo.se3.network import PoseUNet
+    from fusionservo.se3.objective import siamese_loss
+
+    d = generate_demos(tmp_path / "box", "flip-box", DemoSettings(size=(32, 64), frames=30), progress=False)
+    demo = d.demos[0]
+    ts = np.arange(0, len(demo.phase) - 1, 2)
+    pairs = lambda a: torch.tensor(np.stack([np.asarray(a)[ts], np.asarray(a)[ts + 1]], 1))  # noqa: E731
+    rgb, depth, mask = pairs(demo.left), pairs(demo.depth), pairs(demo.mask) == 2
+    K = torch.tensor(d.K)
+
+    def run() -> list[float]:
+        torch.manual_seed(0)
+        model = PoseUNet((32, 64), width=4, levels=2, hidden=32)
+        opt = torch.optim.Adam(model.parameters(), 3e-3)
+        history = []
+        for _ in range(15):
+            loss, parts = siamese_loss(model, rgb, depth, mask, K)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            history.append(parts["total"])
+            assert all(np.isfinite(v) for v in parts.values()) and all(torch.isfinite(p).all() for p in model.parameters())
+        return history
+
+    first = run()
+    assert np.mean(first[-5:]) < 0.5 * first[0]
+    assert run() == first  # deterministic on the CPU
+    with pytest.raises(ValueError, match=r"a batch of pairs is rgb \(B, 2, H, W, 3\)"):
+        siamese_loss(PoseUNet((32, 64), width=4, levels=2), rgb[:, 0], depth, mask, K)
+    with pytest.raises(ValueError, match="must be divisible by 2"):
+        PoseUNet((30, 64), levels=2)

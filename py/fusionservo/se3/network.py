@@ -1,0 +1,71 @@
+"""Seed 002 §V's network: a U-Net autoencoder on one RGB-D frame whose bottleneck's fully
+connected layers predict the object's twist coordinates ``ξ^c``; the decoder reconstructs the
+RGB image and a completed depth (eqs. 12–13), which replaces the sensor's depth in eq. 2.
+Two frames go through the same weights (the Siamese pair of Fig. 2)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+
+def _block(c_in: int, c_out: int) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(c_in, c_out, 3, padding=1), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True),
+                         nn.Conv2d(c_out, c_out, 3, padding=1), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True))
+
+
+@dataclass
+class PoseOutput:
+    """``xi`` ``(B, 6)`` twists ``(v, ω)`` of ``cTo``; ``rgb`` ``(B, 3, H, W)`` in [0, 1]; ``depth``
+    ``(B, H, W)`` metres, > 0 everywhere (the completed depth)."""
+
+    xi: torch.Tensor
+    rgb: torch.Tensor
+    depth: torch.Tensor
+
+
+class PoseUNet(nn.Module):
+    """``levels`` poolings of ``width·2^k`` channels; input ``(B, 4, H, W)`` = RGB in [0, 1] and the
+    sensor depth in metres with missing pixels as 0, ``H`` and ``W`` divisible by ``2^levels``.
+    ``depth_scale`` (metres) sets the completed depth's typical value at initialization, and
+    ``xi_init`` the twist the head predicts before training (the table-top object a metre away)."""
+
+    def __init__(self, size: tuple[int, int], width: int = 16, levels: int = 4, hidden: int = 256,
+                 depth_scale: float = 1.0, xi_init=(0.0, 0.0, 1.0, 0.0, 0.0, 0.0)):
+        super().__init__()
+        h, w = size
+        if h % 2**levels or w % 2**levels:
+            raise ValueError(f"image size {h}×{w} must be divisible by 2^levels = {2**levels}")
+        chans = [width * 2**k for k in range(levels + 1)]
+        self.down = nn.ModuleList([_block(4, chans[0])] + [_block(chans[k], chans[k + 1]) for k in range(levels)])
+        self.up = nn.ModuleList([nn.ConvTranspose2d(chans[k + 1], chans[k], 2, stride=2) for k in reversed(range(levels))])
+        self.merge = nn.ModuleList([_block(2 * chans[k], chans[k]) for k in reversed(range(levels))])
+        self.out = nn.Conv2d(chans[0], 4, 1)
+        bottleneck = chans[-1] * (h // 2**levels) * (w // 2**levels)
+        self.head = nn.Sequential(nn.Flatten(), nn.Linear(bottleneck, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, 6))
+        nn.init.zeros_(self.head[-1].weight)
+        with torch.no_grad():
+            self.head[-1].bias.copy_(torch.as_tensor(xi_init, dtype=torch.float32))
+        self.depth_scale = float(depth_scale)
+
+    def forward(self, x: torch.Tensor) -> PoseOutput:
+        if x.ndim != 4 or x.shape[1] != 4:
+            raise ValueError(f"input must be (B, 4, H, W) RGB-D, got shape {tuple(x.shape)}")
+        skips = []
+        for k, block in enumerate(self.down):
+            x = block(x if k == 0 else nn.functional.max_pool2d(x, 2))
+            skips.append(x)
+        xi = self.head(x)
+        for up, merge, skip in zip(self.up, self.merge, reversed(skips[:-1])):
+            x = merge(torch.cat([up(x), skip], 1))
+        y = self.out(x)
+        return PoseOutput(xi, torch.sigmoid(y[:, :3]), self.depth_scale * nn.functional.softplus(y[:, 3]) + 1e-3)
+
+
+def network_input(rgb: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
+    """``(B, 4, H, W)`` from ``rgb`` ``(B, H, W, 3)`` uint8 and ``depth`` ``(B, H, W)`` metres (NaN lost)."""
+    if rgb.ndim != 4 or rgb.shape[-1] != 3 or depth.shape != rgb.shape[:3]:
+        raise ValueError(f"rgb must be (B, H, W, 3) and depth (B, H, W), got {tuple(rgb.shape)} and {tuple(depth.shape)}")
+    return torch.cat([rgb.permute(0, 3, 1, 2).float() / 255, torch.nan_to_num(depth.float(), nan=0.0)[:, None]], 1)

@@ -1,0 +1,50 @@
+"""The training objective of seed 002 (Fig. 2): both frames of a consecutive pair through the same
+network, the forward and backward photometric and depth-consistency losses of the predicted poses
+on the completed depth (eqs. 2–6), the volume loss on each frame's mask (eqs. 7–9), and the
+autoencoder's RGB and depth reconstruction (eqs. 12–13), weighted."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .lie import se3_exp
+from .losses import autoencoder_loss, depth_loss, volume_box, volume_loss
+from .network import PoseUNet, network_input
+from .warp import pair_losses
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """Weights of the terms and the volume box's margin (metres)."""
+
+    photo: float = 1.0
+    consis: float = 10.0
+    volume: float = 100.0
+    auto: float = 1.0
+    depth: float = 10.0
+    margin: float = 0.02
+
+
+def siamese_loss(model: PoseUNet, rgb: torch.Tensor, depth: torch.Tensor, mask: torch.Tensor, K: torch.Tensor,
+                 weights: LossWeights = LossWeights()) -> tuple[torch.Tensor, dict[str, float]]:
+    """The weighted loss of a batch of pairs and its terms: ``rgb`` ``(B, 2, H, W, 3)`` uint8,
+    ``depth`` ``(B, 2, H, W)`` metres (NaN lost), ``mask`` ``(B, 2, H, W)`` bool (the object),
+    frame 0 at t and frame 1 at t+1."""
+    if rgb.ndim != 5 or rgb.shape[1] != 2 or depth.shape != rgb.shape[:4] or mask.shape != rgb.shape[:4]:
+        raise ValueError(f"a batch of pairs is rgb (B, 2, H, W, 3), depth and mask (B, 2, H, W); got {tuple(rgb.shape)}, "
+                         f"{tuple(depth.shape)}, {tuple(mask.shape)}")
+    outs = [model(network_input(rgb[:, i], depth[:, i])) for i in (0, 1)]
+    images = tuple(rgb[:, i].permute(0, 3, 1, 2).float() / 255 for i in (0, 1))
+    poses = tuple(se3_exp(o.xi) for o in outs)
+    K = K.to(torch.float32)
+    photo, consis = pair_losses(images, tuple(o.depth for o in outs), (mask[:, 0], mask[:, 1]), poses, K)
+    vol = sum(volume_loss(g[:, :3, 3], *volume_box(depth[:, i].float(), mask[:, i], K, weights.margin))
+              for i, g in enumerate(poses))
+    auto = sum(autoencoder_loss(images[i], outs[i].rgb) for i in (0, 1))
+    dep = sum(depth_loss(depth[:, i].float(), outs[i].depth) for i in (0, 1))
+    total = (weights.photo * photo + weights.consis * consis + weights.volume * vol + weights.auto * auto
+             + weights.depth * dep)
+    parts = {"photo": photo, "consis": consis, "volume": vol, "auto": auto, "depth": dep, "total": total}
+    return total, {k: float(v.detach()) for k, v in parts.items()}
