@@ -172,3 +172,30 @@ def test_a_short_siamese_training_lowers_the_loss_and_repeats_exactly(tmp_path):
         siamese_loss(PoseUNet((32, 64), width=4, levels=2), rgb[:, 0], depth, mask, K)
     with pytest.raises(ValueError, match="must be divisible by 2"):
         PoseUNet((30, 64), levels=2)
+
+
+def test_the_logarithm_inverts_the_exponential_and_matches_the_rust_one():
+    from fusionservo.se3.lie import se3_log
+
+    rng = np.random.default_rng(3)
+    xi = rng.normal(0, 1, (60, 6))
+    angles = np.r_[np.full(10, 1e-8), np.full(10, 1e-4), rng.uniform(0.01, 3.0, 30), np.pi - np.logspace(-5, -1.5, 10)]
+    xi[:, 3:] *= (angles / np.linalg.norm(xi[:, 3:], axis=1))[:, None]
+    T = g.se3_exp(xi)
+    ours = se3_log(torch.tensor(T)).numpy()
+    np.testing.assert_allclose(ours, g.se3_log(T), atol=1e-7)
+    np.testing.assert_allclose(ours, xi, atol=1e-7)
+    x = torch.tensor(xi[20:25], requires_grad=True)
+    assert torch.autograd.gradcheck(lambda t: se3_log(se3_exp(t)), (x,), eps=1e-6, atol=1e-5)
+
+
+def test_the_benchmark_loss_is_zero_for_the_true_camera_frame_pose():
+    from fusionservo.se3.losses import bench_loss
+
+    rng = np.random.default_rng(4)
+    g_wc = g.se3_exp(rng.normal(0, 0.5, (5, 6)))
+    cTo = g.se3_exp(rng.normal(0, 0.5, (5, 6)))
+    xi_c, xi_w = g.se3_log(cTo), g.se3_log(g_wc @ cTo)
+    assert bench_loss(torch.tensor(g_wc), torch.tensor(xi_c), torch.tensor(xi_w)) < 1e-20
+    off = torch.tensor(xi_c) + torch.tensor([0.01, 0, 0, 0, 0, 0], dtype=torch.float64)
+    assert bench_loss(torch.tensor(g_wc), off, torch.tensor(xi_w)) > 1e-6

@@ -1,9 +1,12 @@
-"""SE(3) exponential of twist coordinates in torch, differentiable everywhere (seed 002 §III).
+"""SE(3) exponential and logarithm of twist coordinates in torch (seed 002 §III, eq. 11).
 
 ``exp(ξ^) = [[R, V·v], [0, 1]]`` with ``R = I + A·[ω]× + B·[ω]×²`` (Rodrigues) and
 ``V = I + B·[ω]× + C·[ω]×²``, ``A = sin θ/θ``, ``B = (1 − cos θ)/θ²``, ``C = (θ − sin θ)/θ³``,
 ``θ = ‖ω‖``; below θ = 1e-3 their Taylor series (error < 1e-13), so the gradient at ω = 0 is
-finite. ``v`` is not the translation: ``t = V·v`` (``shared/CONVENTIONS.md``).
+finite. ``v`` is not the translation: ``t = V·v`` (``shared/CONVENTIONS.md``). The logarithm
+takes ``θ = atan2(‖s‖, (tr R − 1)/2)`` with ``s = vee(R − Rᵀ)/2 = sin θ·n`` (well conditioned
+where ``acos`` is not), the axis from the symmetric part of ``R`` within 10⁻² of π, and ``v = V⁻¹·t`` with
+``V⁻¹ = I − ½[ω]× + (1 − A/(2B))/θ²·[ω]×²``.
 """
 
 from __future__ import annotations
@@ -12,6 +15,8 @@ import torch
 
 #: Below this angle the coefficients use their Taylor series.
 SMALL_ANGLE = 1e-3
+#: Within this of π the logarithm takes the rotation axis from the symmetric part of ``R``.
+NEAR_PI = 1e-2
 
 
 def hat(w: torch.Tensor) -> torch.Tensor:
@@ -51,3 +56,44 @@ def inverse(g: torch.Tensor) -> torch.Tensor:
     R, t = g[..., :3, :3], g[..., :3, 3:]
     Rt = R.transpose(-1, -2)
     return torch.cat([torch.cat([Rt, -Rt @ t], -1), g[..., 3:, :]], -2)
+
+
+def vee(W: torch.Tensor) -> torch.Tensor:
+    """``(..., 3)`` vectors of ``(..., 3, 3)`` skew-symmetric matrices (the inverse of :func:`hat`)."""
+    return torch.stack([W[..., 2, 1], W[..., 0, 2], W[..., 1, 0]], -1)
+
+
+def so3_log(R: torch.Tensor) -> torch.Tensor:
+    """``(..., 3, 3)`` rotations → rotation vectors ``θ·n`` ``(..., 3)``, θ ∈ [0, π]."""
+    s = vee(R - R.transpose(-1, -2)) / 2
+    c = (R.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2
+    sin = s.norm(dim=-1)
+    theta = torch.atan2(sin, c)
+    small = theta < SMALL_ANGLE
+    factor = torch.where(small, 1 + theta**2 / 6, theta / torch.where(small, torch.ones_like(sin), sin))
+    w = s * factor[..., None]
+    near_pi = theta > torch.pi - NEAR_PI
+    if near_pi.any():
+        # (R + Rᵀ)/2 = cos θ·I + (1 − cos θ)·n·nᵀ: its column of the largest diagonal is along n.
+        eye = torch.eye(3, dtype=R.dtype, device=R.device)
+        B = ((R + R.transpose(-1, -2)) / 2 - c[..., None, None] * eye) / (1 - c)[..., None, None].clamp(min=1e-12)
+        k = B.diagonal(dim1=-2, dim2=-1).argmax(-1)
+        col = torch.gather(B, -1, k[..., None, None].expand(*B.shape[:-1], 1))[..., 0]
+        n = col / col.norm(dim=-1, keepdim=True)
+        n = torch.where(((n * s).sum(-1) < 0)[..., None], -n, n)  # the side s points to (sin θ > 0)
+        w = torch.where(near_pi[..., None], theta[..., None] * n, w)
+    return w
+
+
+def se3_log(g: torch.Tensor) -> torch.Tensor:
+    """``(..., 4, 4)`` rigid transforms → twists ``(v, ω)`` ``(..., 6)`` with ``exp`` of them = ``g``."""
+    w = so3_log(g[..., :3, :3])
+    theta2 = (w * w).sum(-1)
+    a, b, _ = _coefficients(theta2)
+    small = theta2 < SMALL_ANGLE**2
+    # (1 − A/(2B))/θ², which tends to 1/12.
+    k = torch.where(small, 1 / 12 + theta2 / 720, (1 - a / (2 * b)) / torch.where(small, torch.ones_like(theta2), theta2))
+    W = hat(w)
+    eye = torch.eye(3, dtype=g.dtype, device=g.device).expand(W.shape)
+    v = ((eye - W / 2 + k[..., None, None] * (W @ W)) @ g[..., :3, 3:])[..., 0]
+    return torch.cat([v, w], -1)
