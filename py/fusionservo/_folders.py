@@ -23,6 +23,7 @@ KINDS: dict[str, tuple[str, tuple[str, ...]]] = {
     "demo report": ("summary.json", ("budget", "stages", "servo")),
     "ablation": ("ablation.json", ("rows",)),
     "demonstrations": ("demos.json", ("format_version", "task", "demos")),
+    "se3 run": ("se3.json", ("format_version", "mode", "config")),
 }
 #: Hidden file a command writes first into a folder it fills over a long job (a report, an
 #: ablation), so that an interrupted folder is still recognized as its own by the rerun.

@@ -234,9 +234,10 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--out", required=True, help="report folder")
     sv.set_defaults(func=_servo)
 
-    from . import learning
+    from . import learning, se3
 
     learning.register(sub)
+    se3.register(sub)
     return ap
 
 

@@ -28,12 +28,13 @@ class PoseOutput:
 
 class PoseUNet(nn.Module):
     """``levels`` poolings of ``width·2^k`` channels; input ``(B, 4, H, W)`` = RGB in [0, 1] and the
-    sensor depth in metres with missing pixels as 0, ``H`` and ``W`` divisible by ``2^levels``.
+    sensor depth in metres with missing pixels as 0, ``H`` and ``W`` divisible by ``2^levels``; the
+    bottleneck, average-pooled to ``pool``, feeds two fully connected layers (``hidden`` units).
     ``depth_scale`` (metres) sets the completed depth's typical value at initialization, and
     ``xi_init`` the twist the head predicts before training (the table-top object a metre away)."""
 
     def __init__(self, size: tuple[int, int], width: int = 16, levels: int = 4, hidden: int = 256,
-                 depth_scale: float = 1.0, xi_init=(0.0, 0.0, 1.0, 0.0, 0.0, 0.0)):
+                 depth_scale: float = 1.0, xi_init=(0.0, 0.0, 1.0, 0.0, 0.0, 0.0), pool: tuple[int, int] = (3, 6)):
         super().__init__()
         h, w = size
         if h % 2**levels or w % 2**levels:
@@ -43,8 +44,9 @@ class PoseUNet(nn.Module):
         self.up = nn.ModuleList([nn.ConvTranspose2d(chans[k + 1], chans[k], 2, stride=2) for k in reversed(range(levels))])
         self.merge = nn.ModuleList([_block(2 * chans[k], chans[k]) for k in reversed(range(levels))])
         self.out = nn.Conv2d(chans[0], 4, 1)
-        bottleneck = chans[-1] * (h // 2**levels) * (w // 2**levels)
-        self.head = nn.Sequential(nn.Flatten(), nn.Linear(bottleneck, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, 6))
+        # Pooled to a fixed grid first, so the fully connected layers' size does not grow with the image.
+        self.head = nn.Sequential(nn.AdaptiveAvgPool2d(pool), nn.Flatten(), nn.Linear(chans[-1] * pool[0] * pool[1], hidden),
+                                  nn.ReLU(inplace=True), nn.Linear(hidden, 6))
         nn.init.zeros_(self.head[-1].weight)
         with torch.no_grad():
             self.head[-1].bias.copy_(torch.as_tensor(xi_init, dtype=torch.float32))

@@ -1,0 +1,53 @@
+"""``fusionservo se3 train|evaluate``: seed 002's pose network on a demonstrations folder."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def _train(args: argparse.Namespace) -> int:
+    from ..se3.train import train_se3
+
+    config = {"demos": args.demos, "out": args.out, "mode": args.mode, "preset": args.preset, "seed": args.seed,
+              "resume": args.resume, "progress": not args.quiet}
+    for key in ("epochs", "lr", "batch_size"):
+        if getattr(args, key) is not None:
+            config[key] = getattr(args, key)
+    run = train_se3(config)
+    print(json.dumps({"run": str(run), "metrics": str(run / "metrics.csv"), "model": str(run / "model.pt")}, indent=2))
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from ..se3.evaluate import evaluate_se3
+
+    m = evaluate_se3(args.run, args.demos)
+    print(json.dumps({k: m[k] for k in ("task", "mode", "frames", "e_pos_m", "e_ori_rad", "aligned_e_pos_m",
+                                        "aligned_e_ori_rad", "total_motion")}, indent=2))
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Adds ``se3`` with its ``train`` and ``evaluate`` commands."""
+    from ..se3.train import PRESETS
+
+    se3 = subparsers.add_parser("se3", help="seed 002: learn an object's 6-D pose from RGB-D demonstrations without labels")
+    sub = se3.add_subparsers(dest="se3_command", required=True, metavar="{train,evaluate}")
+    tr = sub.add_parser("train", help="train the pose network (U-Net + twist head) on a demonstrations folder")
+    tr.add_argument("--demos", required=True, help="demonstrations folder (from `fusionservo demos`)")
+    tr.add_argument("--mode", choices=["self", "semi"], default="self",
+                    help="self: fully self-supervised; semi: + the end poses of each demonstration (default self)")
+    tr.add_argument("--preset", choices=tuple(PRESETS), default="cpu", help="cpu: ≤ 20 min on 2 cores (default); paper: GPU-sized")
+    tr.add_argument("--epochs", type=int, help="epochs (default: the preset's)")
+    tr.add_argument("--lr", type=float, help="Adam learning rate (default: the preset's)")
+    tr.add_argument("--batch-size", type=int, help="pairs per step (default: the preset's)")
+    tr.add_argument("--seed", type=int, default=0, help="seed of the weights and the pair order (default 0)")
+    tr.add_argument("--resume", action="store_true", help="continue the run in --out from its last epoch")
+    tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.add_argument("--out", required=True, help="run folder")
+    tr.set_defaults(func=_train)
+    ev = sub.add_parser("evaluate", help="E_pos and E_ori against the ground truth → RUN/eval/metrics.json")
+    ev.add_argument("--run", required=True, help="run folder (from `fusionservo se3 train`)")
+    ev.add_argument("--demos", help="demonstrations to evaluate on (default: the ones the run trained on)")
+    ev.set_defaults(func=_evaluate)

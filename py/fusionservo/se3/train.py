@@ -1,0 +1,244 @@
+"""Training seed 002's pose network on a demonstrations folder (issue 14 item 3):
+``fusionservo se3 train --demos DIR --mode self|semi --preset cpu --out RUN``.
+
+Every consecutive pair ``(t, t+1)`` of every demonstration is a training sample (the seed trains
+and tests on the same frames: self-supervision needs no held-out labels). The frames are resized
+to the preset's input size (area for RGB, nearest for depth and mask, ``K`` scaled about the
+pixel corner). ``mode="self"`` uses the losses of :mod:`.objective` only; ``mode="semi"`` adds
+the benchmark loss (eq. 11) on the two end frames of each demonstration, whose world poses are
+taken as known (seed 002 §IV.B). A run folder holds ``se3.json`` (the resolved config and what
+the demonstrations were), ``checkpoint.pt`` (weights, optimizer, RNG, epoch; written atomically
+after each epoch, so ``--resume`` continues a killed run), ``model.pt`` (the final weights) and
+``metrics.csv``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import time
+from collections.abc import Mapping
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .. import geometry as g
+from .._folders import check_replaceable, output_lock
+from .._io import read_json, write_text_atomic
+from ..data.demos import Demonstrations, load_demos
+from ..learn.run_folder import RunError, load_pt, save_atomic
+from .losses import bench_loss
+from .network import PoseUNet, network_input
+from .objective import LossWeights, siamese_loss
+
+FORMAT_VERSION = 1
+META = "se3.json"
+PRESETS = {
+    # ≤ 20 minutes per task on the 2-core CPU (issue 14).
+    "cpu": {"input_size": [80, 192], "width": 12, "levels": 4, "hidden": 128, "epochs": 30, "batch_size": 8,
+            "lr": 1e-3, "pairs_per_epoch": 400},
+    # The seed's 168×384 frames (cropped to 160×384 for four poolings) for a GPU.
+    "paper": {"input_size": [160, 384], "width": 32, "levels": 4, "hidden": 256, "epochs": 200, "batch_size": 16,
+              "lr": 1e-4, "pairs_per_epoch": None},
+}
+DEFAULTS = {"demos": None, "out": None, "mode": "self", "preset": "cpu", "seed": 0, "bench_weight": 10.0,
+            "weights": asdict(LossWeights()), **PRESETS["cpu"]}
+RUNTIME = ("resume", "progress")
+
+
+def resolve(config: Mapping) -> dict:
+    """The preset's values under ``config``'s, checked."""
+    unknown = sorted(set(config) - set(DEFAULTS) - set(RUNTIME))
+    if unknown:
+        raise ValueError(f"unknown se3 config keys {unknown}; known: {sorted(DEFAULTS)}")
+    preset = config.get("preset", "cpu")
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose one of {tuple(PRESETS)}")
+    cfg = {**DEFAULTS, **PRESETS[preset], **{k: v for k, v in config.items() if k not in RUNTIME}}
+    cfg["weights"] = asdict(LossWeights(**{**asdict(LossWeights()), **dict(config.get("weights") or {})}))
+    if cfg["mode"] not in ("self", "semi"):
+        raise ValueError(f"mode must be 'self' (fully self-supervised) or 'semi' (+ end poses), got {cfg['mode']!r}")
+    for key in ("demos", "out"):
+        if not cfg[key]:
+            raise ValueError(f"{key} is required")
+    h, w = cfg["input_size"]
+    if h % 2 ** cfg["levels"] or w % 2 ** cfg["levels"]:
+        raise ValueError(f"input_size {h}×{w} must be divisible by 2^levels = {2 ** cfg['levels']}")
+    if not (cfg["epochs"] >= 1 and cfg["batch_size"] >= 1 and cfg["lr"] > 0):
+        raise ValueError("epochs and batch_size must be ≥ 1 and lr > 0")
+    return cfg
+
+
+def resized_frames(demos: Demonstrations, size: tuple[int, int]) -> tuple[list[dict], np.ndarray]:
+    """Every demonstration's frames at ``size`` (RGB area-averaged, depth and mask nearest) and
+    ``K`` scaled to it."""
+    import cv2
+
+    h, w = size
+    H, W = demos.meta["size"]
+    sx, sy = w / W, h / H
+    K = demos.K.copy()
+    K[0, 0], K[0, 1], K[1, 1] = K[0, 0] * sx, K[0, 1] * sx, K[1, 1] * sy
+    K[0, 2], K[1, 2] = (K[0, 2] + 0.5) * sx - 0.5, (K[1, 2] + 0.5) * sy - 0.5
+    moving = next(o["id"] for o in demos.meta["objects"] if o["moving"])
+    out = []
+    for d in demos.demos:
+        rgb = np.stack([cv2.resize(np.asarray(f), (w, h), interpolation=cv2.INTER_AREA) for f in d.left])
+        depth = np.stack([cv2.resize(np.asarray(f), (w, h), interpolation=cv2.INTER_NEAREST) for f in d.depth])
+        mask = np.stack([cv2.resize(np.asarray(f), (w, h), interpolation=cv2.INTER_NEAREST) for f in d.mask]) == moving
+        out.append({"rgb": rgb, "depth": depth, "mask": mask, "g_wc": d.g_wc, "wTo": np.asarray(d.object_poses)[:, 0]})
+    return out, K
+
+
+def _pairs(frames: list[dict]) -> np.ndarray:
+    """``(demo, t)`` of every consecutive pair whose two masks both have depth."""
+    rows = []
+    for k, f in enumerate(frames):
+        ok = (f["mask"] & np.isfinite(f["depth"])).any((1, 2))
+        rows += [(k, t) for t in range(len(ok) - 1) if ok[t] and ok[t + 1]]
+    if not rows:
+        raise ValueError("no consecutive pair of frames shows the object with depth: nothing to train on")
+    return np.array(rows)
+
+
+def _batch(frames: list[dict], rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    pick = lambda key: torch.tensor(np.stack([frames[k][key][t : t + 2] for k, t in rows]))  # noqa: E731
+    return pick("rgb"), pick("depth"), pick("mask")
+
+
+def _ends(frames: list[dict]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The end frames of each demonstration (the semi-supervised mode's known poses): network
+    inputs, ``g_wc`` and the world twists ``log(wTo)``."""
+    idx = [(k, t) for k, f in enumerate(frames) for t in (0, len(f["rgb"]) - 1)]
+    rgb = torch.tensor(np.stack([frames[k]["rgb"][t] for k, t in idx]))
+    depth = torch.tensor(np.stack([frames[k]["depth"][t] for k, t in idx]))
+    g_wc = torch.tensor(np.stack([frames[k]["g_wc"] for k, _ in idx]), dtype=torch.float32)
+    xi_w = torch.tensor(g.se3_log(np.stack([frames[k]["wTo"][t] for k, t in idx])), dtype=torch.float32)
+    return rgb, depth, g_wc, xi_w
+
+
+def build_model(cfg: Mapping) -> PoseUNet:
+    """The network of a run (its twist head starts at an object 1 m ahead of the camera)."""
+    return PoseUNet(tuple(cfg["input_size"]), cfg["width"], cfg["levels"], cfg["hidden"])
+
+
+def _fingerprint(demos: Demonstrations) -> dict:
+    return {"task": demos.meta["task"], "frames": [d.info["frames"] for d in demos.demos], "size": demos.meta["size"],
+            "seed": demos.meta["seed"]}
+
+
+def train_se3(config: Mapping) -> Path:
+    """Trains (or, with ``resume``, continues) the run ``config["out"]``; returns its folder."""
+    cfg = resolve(config)
+    resume, progress = bool(config.get("resume")), bool(config.get("progress", True))
+    run = Path(cfg["out"])
+    demos = load_demos(cfg["demos"])
+    with output_lock(run):
+        state = None
+        if check_replaceable(run, "se3 run", overwrite=False) and (run / META).is_file():
+            saved = read_json(run / META, f"{run} has no {META}", RunError)
+            if not resume:
+                raise RunError(f"{run} already holds an se3 run; pass resume=True (--resume) to continue it or choose another --out")
+            same = lambda c: {k: v for k, v in c.items() if k != "epochs"}  # noqa: E731 (more epochs: the usual resume)
+            if same(saved["config"]) != same(json.loads(json.dumps(cfg))):
+                raise RunError(f"{run} was trained with another config; --resume continues a run with the same one "
+                               "(only --epochs may change)")
+            if (run / "checkpoint.pt").is_file():
+                state = load_pt(run / "checkpoint.pt", "se3-checkpoint")
+        run.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(run / META, json.dumps({"format_version": FORMAT_VERSION, "mode": cfg["mode"], "config": cfg,
+                                                  "demos": _fingerprint(demos)}, indent=2))
+        _fit(cfg, run, demos, state, progress)
+    return run
+
+
+def _fit(cfg: dict, run: Path, demos: Demonstrations, state: dict | None, progress: bool) -> None:
+    from tqdm import tqdm
+
+    torch.manual_seed(cfg["seed"])
+    frames, K = resized_frames(demos, tuple(cfg["input_size"]))
+    pairs = _pairs(frames)
+    model = build_model(cfg)
+    opt = torch.optim.Adam(model.parameters(), cfg["lr"])
+    weights = LossWeights(**cfg["weights"])
+    ends = _ends(frames) if cfg["mode"] == "semi" else None
+    history, start = [], 0
+    if state is not None:
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        history, start = state["history"], state["epoch"]
+        torch.set_rng_state(state["torch_rng"])
+    Kt = torch.tensor(K)
+    for epoch in range(start, cfg["epochs"]):
+        t0 = time.perf_counter()
+        rng = np.random.default_rng([cfg["seed"], epoch])
+        order = rng.permutation(len(pairs))[: cfg["pairs_per_epoch"] or len(pairs)]
+        model.train()
+        sums: dict[str, float] = {}
+        steps = range(0, len(order), cfg["batch_size"])
+        for a in tqdm(steps, desc=f"se3 epoch {epoch + 1}/{cfg['epochs']}", unit="batch", disable=not progress, leave=False):
+            rgb, depth, mask = _batch(frames, pairs[order[a : a + cfg["batch_size"]]])
+            loss, parts = siamese_loss(model, rgb, depth, mask, Kt, weights)
+            if ends is not None:
+                bench = bench_loss(ends[2], model(network_input(ends[0], ends[1])).xi, ends[3])
+                loss = loss + cfg["bench_weight"] * bench
+                parts["bench"] = float(bench.detach())
+            if not torch.isfinite(loss):
+                raise RunError(f"the loss became {float(loss)} at epoch {epoch + 1}; lower lr (now {cfg['lr']}) or the weights")
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            for key, v in parts.items():
+                sums[key] = sums.get(key, 0.0) + v
+        history.append({"epoch": epoch + 1, **{k: v / len(steps) for k, v in sums.items()}, "time": time.perf_counter() - t0})
+        save_atomic({"kind": "se3-checkpoint", "format_version": 1, "model": model.state_dict(), "optimizer": opt.state_dict(),
+                     "epoch": epoch + 1, "history": history, "torch_rng": torch.get_rng_state()}, run / "checkpoint.pt")
+        _write_metrics(run, history)
+    save_atomic({"kind": "se3-model", "format_version": 1, "model": model.state_dict()}, run / "model.pt")
+
+
+def _write_metrics(run: Path, history: list[dict]) -> None:
+    keys = ["epoch", "total", "photo", "consis", "volume", "auto", "depth"] + (["bench"] if "bench" in history[0] else []) + ["time"]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(keys)
+    for h in history:
+        w.writerow([h["epoch"]] + [f"{h[k]:.6g}" for k in keys[1:]])
+    write_text_atomic(run / "metrics.csv", buf.getvalue())
+
+
+def load_se3_run(run: str | os.PathLike) -> tuple[dict, PoseUNet]:
+    """``(se3.json, the trained network in eval mode)``."""
+    run = Path(run)
+    meta = read_json(run / META, f"{run} is not an se3 run ({META} not found)", RunError)
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise RunError(f"{run / META}: format_version {meta.get('format_version')!r} is not supported")
+    path = run / "model.pt" if (run / "model.pt").is_file() else run / "checkpoint.pt"
+    if not path.is_file():
+        raise FileNotFoundError(f"{run} has no weights yet: train it for at least one epoch")
+    state = load_pt(path, "se3-model" if path.name == "model.pt" else "se3-checkpoint")
+    model = build_model(meta["config"])
+    model.load_state_dict(state["model"])
+    return meta, model.eval()
+
+
+def predict(model: PoseUNet, frames: dict, batch: int = 32) -> np.ndarray:
+    """``(N, 6)`` twists ``ξ̂^c`` of a demonstration's resized frames."""
+    out = []
+    with torch.no_grad():
+        for a in range(0, len(frames["rgb"]), batch):
+            x = network_input(torch.tensor(frames["rgb"][a : a + batch]), torch.tensor(frames["depth"][a : a + batch]))
+            out.append(model(x).xi.double().numpy())
+    return np.concatenate(out)
+
+
+def rms_errors(estimated: np.ndarray, true: np.ndarray) -> tuple[float, float]:
+    """``(E_pos m, E_ori rad)``: the RMS position and rotation-angle errors of ``(N, 4, 4)`` world poses."""
+    e_pos = np.linalg.norm(estimated[:, :3, 3] - true[:, :3, 3], axis=1)
+    e_ori = np.linalg.norm(g.so3_log(np.swapaxes(true[:, :3, :3], 1, 2) @ estimated[:, :3, :3]), axis=1)
+    return float(math.sqrt((e_pos**2).mean())), float(math.sqrt((e_ori**2).mean()))

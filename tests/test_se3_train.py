@@ -1,0 +1,81 @@
+"""Training and evaluating seed 002's pose network from the command line's API: a run folder that
+resumes bit for bit, the semi-supervised term, and the error measure against analytic cases."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from fusionservo import geometry as g
+from fusionservo.data.demos import DemoSettings, generate_demos
+from fusionservo.learn.run_folder import RunError
+from fusionservo.se3.evaluate import best_offset, evaluate_se3
+from fusionservo.se3.train import rms_errors, train_se3
+
+TINY = {"input_size": [32, 64], "width": 4, "levels": 2, "hidden": 16, "pairs_per_epoch": 12, "batch_size": 6,
+        "progress": False}
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    return generate_demos(tmp_path_factory.mktemp("se3t") / "d", "flip-box", DemoSettings(size=(40, 96), frames=36),
+                          progress=False).root
+
+
+def test_errors_are_rms_and_the_offset_is_recovered():
+    rng = np.random.default_rng(0)
+    true = g.se3_exp(rng.normal(0, 0.4, (20, 6)))
+    T = g.se3_exp(np.array([0.02, -0.01, 0.03, 0.1, -0.2, 0.15]))
+    est = true @ T
+    e_pos, e_ori = rms_errors(est, true)
+    assert e_ori == pytest.approx(np.linalg.norm(g.so3_log(T[:3, :3])), rel=1e-9)
+    assert e_pos == pytest.approx(np.sqrt(np.mean(np.linalg.norm((true[:, :3, :3] @ T[:3, 3]), axis=1) ** 2)), rel=1e-9)
+    np.testing.assert_allclose(best_offset(est, true), T, atol=1e-12)
+    assert rms_errors(est, true @ best_offset(est, true)) == pytest.approx((0.0, 0.0), abs=1e-9)
+
+
+def test_a_run_resumes_bit_for_bit_and_evaluates(demos, tmp_path):
+    straight = train_se3({"demos": str(demos), "out": str(tmp_path / "a"), "epochs": 2, **TINY})
+    train_se3({"demos": str(demos), "out": str(tmp_path / "b"), "epochs": 1, **TINY})
+    resumed = train_se3({"demos": str(demos), "out": str(tmp_path / "b"), "epochs": 2, "resume": True, **TINY})
+    a = torch.load(straight / "model.pt", weights_only=True)["model"]
+    b = torch.load(resumed / "model.pt", weights_only=True)["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert (straight / "metrics.csv").read_text().splitlines()[1:] != [] and len((resumed / "metrics.csv").read_text().splitlines()) == 3
+    m = evaluate_se3(straight)
+    saved = json.loads((straight / "eval" / "metrics.json").read_text())
+    assert saved["e_pos_m"] == m["e_pos_m"] and np.isfinite([m["e_pos_m"], m["e_ori_rad"]]).all()
+    assert m["frames"] == 36 and (straight / "eval" / "trajectories.png").stat().st_size > 10_000
+    with pytest.raises(RunError, match="already holds an se3 run"):
+        train_se3({"demos": str(demos), "out": str(straight), "epochs": 2, **TINY})
+    with pytest.raises(RunError, match="another config"):
+        train_se3({"demos": str(demos), "out": str(straight), "epochs": 2, "lr": 0.5, "resume": True, **TINY})
+
+
+def test_semi_supervision_adds_the_benchmark_term(demos, tmp_path):
+    run = train_se3({"demos": str(demos), "out": str(tmp_path / "s"), "mode": "semi", "epochs": 1, **TINY})
+    header = (run / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert "bench" in header and json.loads((run / "se3.json").read_text())["mode"] == "semi"
+
+
+def test_bad_configs_are_refused(demos, tmp_path):
+    with pytest.raises(ValueError, match="mode must be 'self'"):
+        train_se3({"demos": str(demos), "out": str(tmp_path / "x"), "mode": "both"})
+    with pytest.raises(ValueError, match=r"input_size 30×64 must be divisible"):
+        train_se3({"demos": str(demos), "out": str(tmp_path / "x"), **{**TINY, "input_size": [30, 64]}})
+    with pytest.raises(ValueError, match="unknown se3 config keys"):
+        train_se3({"demos": str(demos), "out": str(tmp_path / "x"), "depth_of_field": 3})
+
+
+def test_the_cli_trains_and_evaluates(demos, tmp_path, capsys):
+    from fusionservo.cli import main
+
+    out = tmp_path / "cli"
+    assert main(["se3", "train", "--demos", str(demos), "--epochs", "1", "--quiet", "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert main(["se3", "evaluate", "--run", str(out)]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["task"] == "flip-box" and printed["total_motion"]["rotation_rad"] > 6
+    assert main(["se3", "evaluate", "--run", str(tmp_path / "none")]) == 2
+    assert "is not an se3 run" in capsys.readouterr().err
