@@ -1,6 +1,8 @@
 """Mesh scenes and the RGB-D rasterizer from Python, against the homography renderer, analytic
 depth and the real right view of the Middlebury pair."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -292,3 +294,9 @@ def test_generate_planar_makes_the_homography_dataset_of_a_capture(tmp_path):
     np.testing.assert_array_equal(ds.scene().image, mesh.image)
     np.testing.assert_array_equal(ds.images, mesh.planar_approximation().render(ds.poses))
     assert main(["generate", "--scene", "builtin:coffee", "--planar", "--quiet", "--out", str(tmp_path / "x")]) == 2
+    # servo --planar servos in the same approximation.
+    args = ["servo", "--scene", str(tmp_path / "cap.npz"), "--size", "32", "--controller", "pbvs", "--episodes", "1",
+            "--max-steps", "5", "--no-mcap", "--quiet"]
+    assert main([*args, "--planar", "--out", str(tmp_path / "sv")]) == 0
+    summary = json.loads((tmp_path / "sv" / "summary.json").read_text())
+    assert summary["scene"] == f"planar:{tmp_path / 'cap.npz'}"

@@ -26,24 +26,30 @@ def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
     return values
 
 
+def _scene(args: argparse.Namespace, kmeans: dict | None = None):
+    """The scene of ``--scene`` at ``--size``: a photograph on its plane (``--pose``, ``--fov``), a
+    mesh scene (which brings its own camera and reference pose), or with ``--planar`` the mesh
+    scene's planar approximation."""
+    from ..data.mesh_scene import MeshScene, is_mesh_spec
+    from ..data.scene import Scene
+
+    if not is_mesh_spec(args.scene):
+        if args.planar:
+            raise ValueError(f"--planar approximates a mesh scene (rgbd:motorcycle or PATH.npz) by a plane; {args.scene!r} is one already")
+        return Scene.load(args.scene, args.size, args.pose, args.fov, kmeans=kmeans)
+    scene = MeshScene.load(args.scene, args.size)
+    return scene.planar_approximation() if args.planar else scene
+
+
 def _generate(args: argparse.Namespace) -> int:
     import math
 
     from ..data.dataset import check_resources, generate
     from ..data.sampler import PoseSampler
-    from ..data.scene import Scene
 
     deg = math.pi / 180
-    from ..data.mesh_scene import MeshScene, is_mesh_spec
-
     check_resources(args.n, args.size)  # memory, before the photograph is resized to --size
-    if args.planar and not is_mesh_spec(args.scene):
-        raise ValueError(f"--planar approximates a mesh scene (rgbd:motorcycle or PATH.npz) by a plane; {args.scene!r} is one already")
-    if is_mesh_spec(args.scene):
-        scene = MeshScene.load(args.scene, args.size)
-        scene = scene.planar_approximation() if args.planar else scene
-    else:
-        scene = Scene.load(args.scene, args.size, args.pose, args.fov, kmeans={"k": args.kmeans_k, "seed": args.kmeans_seed, "max_iter": 50})
+    scene = _scene(args, kmeans={"k": args.kmeans_k, "seed": args.kmeans_seed, "max_iter": 50})
     sampler = PoseSampler(
         sigma=(args.sigma_t,) * 3 + (args.sigma_rxy * deg, args.sigma_rxy * deg, args.sigma_rz * deg),
         bounds=(args.bound_xy, args.bound_xy, args.bound_z) + (args.bound_r * deg,) * 3,
@@ -95,12 +101,9 @@ def _maps(args: argparse.Namespace) -> int:
 
 
 def _servo(args: argparse.Namespace) -> int:
-    from ..data.mesh_scene import MeshScene, is_mesh_spec
-    from ..data.scene import Scene
     from ..loop.servo import LoopSettings, load_controller, run_servo
 
-    # A mesh scene brings its own camera and reference pose: --pose and --fov are the photographs'.
-    scene = MeshScene.load(args.scene, args.size) if is_mesh_spec(args.scene) else Scene.load(args.scene, args.size, args.pose, args.fov)
+    scene = _scene(args)
     controllers = [load_controller(c, scene, args.map_smoothing, args.antisymmetric) for c in args.controller]
     settings = LoopSettings(robot=args.robot, dt=args.dt, max_steps=args.max_steps)
     summary = run_servo(scene, controllers, args.out, episodes=args.episodes, seed=args.seed, scenario=args.scenario,
@@ -222,6 +225,8 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--episodes", type=int, default=20, help="start poses for sampled/wide (default 20)")
     sv.add_argument("--seed", type=int, default=1000, help="seed of the start poses (default 1000, held out from datasets)")
     sv.add_argument("--lambda", dest="lam", type=float, default=0.25, help="oracle gain λ (default 0.25, seed 000)")
+    sv.add_argument("--planar", action="store_true",
+                    help="servo in a mesh scene's planar approximation (as generate --planar) instead of the mesh")
     sv.add_argument("--robot", choices=["ur5", "free"], default="ur5", help="camera carrier (default ur5)")
     sv.add_argument("--dt", type=float, default=0.04, help="control period in s (default 0.04)")
     sv.add_argument("--max-steps", type=int, default=1000, help="step budget per episode (default 1000)")
