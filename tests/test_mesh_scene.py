@@ -292,6 +292,7 @@ def test_generate_planar_makes_the_homography_dataset_of_a_capture(tmp_path):
     mesh = MeshScene.load(str(tmp_path / "cap.npz"), 32)
     assert ds.meta["scene"] == f"planar:{tmp_path / 'cap.npz'}" and ds.meta["plane"] is not None
     np.testing.assert_array_equal(ds.scene().image, mesh.image)
+    assert tuple(ds.scene().fill) == mesh.fill == (0, 0, 0)  # the mesh's background, kept by the rebuild
     np.testing.assert_array_equal(ds.images, mesh.planar_approximation().render(ds.poses))
     assert main(["generate", "--scene", "builtin:coffee", "--planar", "--quiet", "--out", str(tmp_path / "x")]) == 2
     # servo --planar servos in the same approximation.

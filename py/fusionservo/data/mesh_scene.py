@@ -140,8 +140,9 @@ class MeshScene:
 
     def planar_approximation(self) -> Scene:
         """The planar scene a homography dataset would use for this one (seed 000's recipe): the
-        reference view on the fronto-parallel plane at the median depth it sees, same camera and
-        reference pose. Trained on it, a policy meets 3-D structure only when it servos here."""
+        reference view on the fronto-parallel plane at the median depth it sees, same camera,
+        reference pose and background colour (where neither shows anything, both show the same).
+        Trained on it, a policy meets 3-D structure only when it servos here."""
         depth = self.render_rgbd(self.reference_pose).depth
         if not np.isfinite(depth).any():
             raise ValueError(f"the reference camera of {self.name!r} sees no surface: there is no depth to put a plane at")
@@ -150,7 +151,7 @@ class MeshScene:
         axis, centre = ref[:3, 2], ref[:3, 3]
         # n_wᵀX = d_w with n_w towards the camera: the plane through centre + z·axis.
         return Scene.from_image(f"planar:{self.name}", self.image, self.K, self.reference_pose,
-                                (-axis, float(-axis @ centre - z)))
+                                (-axis, float(-axis @ centre - z)), fill=self.fill)
 
     @classmethod
     def load(cls, spec: str, size: int | tuple[int, int] | None = None, step: int | None = None,

@@ -122,6 +122,7 @@ class Scene:
     plane_distance: float  # d_w
     fill: np.ndarray  # (3,) uint8 colour of pixels with no source
     kmeans: dict
+    fill_given: bool = False  # the fill was given (not the k-means colour): a rebuild keeps it
 
     @classmethod
     def load(
@@ -140,8 +141,11 @@ class Scene:
         return cls.from_image(spec, image, intrinsics(h, w, fov_deg), pose, plane, km)
 
     @classmethod
-    def from_image(cls, name: str, image: np.ndarray, K: np.ndarray, pose, plane=DEFAULT_PLANE, kmeans: dict | None = None) -> "Scene":
-        """A scene from an RGB array already at the working size, validating every part."""
+    def from_image(cls, name: str, image: np.ndarray, K: np.ndarray, pose, plane=DEFAULT_PLANE, kmeans: dict | None = None,
+                   fill=None) -> "Scene":
+        """A scene from an RGB array already at the working size, validating every part; ``fill``
+        (RGB) replaces the k-means background colour (a mesh scene's planar approximation keeps the
+        mesh's)."""
         image = check_rgb(image, "reference image")
         K = as_float_array(K, "K")
         if K.shape != (3, 3) or abs(np.linalg.det(K)) < 1e-12:
@@ -157,8 +161,15 @@ class Scene:
         km = {**DEFAULT_KMEANS, **(kmeans or {})}
         if int(km["k"]) < 1 or int(km["max_iter"]) < 1:
             raise ValueError(f"k-means needs k ≥ 1 and max_iter ≥ 1, got k = {km['k']}, max_iter = {km['max_iter']}")
-        fill = np.asarray(_core.dominant_color(image, int(km["k"]), int(km["seed"]), int(km["max_iter"])), np.uint8)
-        scene = cls(name, image, K, pose, normal, distance, fill, km)
+        fill_given = fill is not None
+        if fill is None:
+            fill = np.asarray(_core.dominant_color(image, int(km["k"]), int(km["seed"]), int(km["max_iter"])), np.uint8)
+        else:
+            fill = np.asarray(fill)
+            if fill.shape != (3,) or not np.all((fill >= 0) & (fill <= 255)) or not np.all(fill == np.round(fill)):
+                raise ValueError(f"fill must be an RGB triple of integers in [0, 255], got {fill.tolist()}")
+            fill = fill.astype(np.uint8)
+        scene = cls(name, image, K, pose, normal, distance, fill, km, fill_given)
         scene.core_args()  # Rust validates the rest once, e.g. that the reference camera looks at the plane
         return scene
 
@@ -198,14 +209,17 @@ class Scene:
             "K": self.K.tolist(),
             "reference_pose": self.reference_pose.tolist(),
             "plane": {"normal_world": self.plane_normal.tolist(), "distance_world": self.plane_distance},
-            "background": {"fill_rgb": [int(c) for c in self.fill], "kmeans": {k: int(v) for k, v in self.kmeans.items()}},
+            "background": {"fill_rgb": [int(c) for c in self.fill], "kmeans": {k: int(v) for k, v in self.kmeans.items()},
+                           **({"fill_given": True} if self.fill_given else {})},
         }
 
 
 def scene_from_description(image: np.ndarray, d: dict) -> Scene:
     """Rebuilds a :class:`Scene` from :meth:`Scene.describe` and its reference image."""
     plane = (d["plane"]["normal_world"], d["plane"]["distance_world"])
-    return Scene.from_image(d["scene"], image, np.array(d["K"]), np.array(d["reference_pose"]), plane, d["background"]["kmeans"])
+    fill = d["background"]["fill_rgb"] if d["background"].get("fill_given") else None
+    return Scene.from_image(d["scene"], image, np.array(d["K"]), np.array(d["reference_pose"]), plane,
+                            d["background"]["kmeans"], fill)
 
 
 __all__ = ["Scene", "BUILTIN_SCENES", "DEFAULT_SCENE", "DEFAULT_POSE", "DEFAULT_SIZE", "DEFAULT_FOV_DEG",
