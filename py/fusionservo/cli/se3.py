@@ -30,7 +30,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Adds ``se3`` with its ``train`` and ``evaluate`` commands."""
-    from ..se3.train import PRESETS
+    from ..se3.presets import PRESETS
 
     se3 = subparsers.add_parser("se3", help="seed 002: learn an object's 6-D pose from RGB-D demonstrations without labels")
     sub = se3.add_subparsers(dest="se3_command", required=True, metavar="{train,evaluate}")

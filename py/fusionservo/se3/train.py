@@ -35,17 +35,10 @@ from ..learn.run_folder import RunError, load_pt, save_atomic
 from .losses import bench_loss
 from .network import PoseUNet, network_input
 from .objective import LossWeights, siamese_loss
+from .presets import PRESETS
 
 FORMAT_VERSION = 1
 META = "se3.json"
-PRESETS = {
-    # ≤ 20 minutes per task on the 2-core CPU (issue 14).
-    "cpu": {"input_size": [64, 144], "width": 8, "levels": 4, "hidden": 128, "epochs": 30, "batch_size": 8,
-            "lr": 1e-3, "pairs_per_epoch": 400},
-    # The seed's 168×384 frames (cropped to 160×384 for four poolings) for a GPU.
-    "paper": {"input_size": [160, 384], "width": 32, "levels": 4, "hidden": 256, "epochs": 200, "batch_size": 16,
-              "lr": 1e-4, "pairs_per_epoch": None},
-}
 DEFAULTS = {"demos": None, "out": None, "mode": "self", "preset": "cpu", "seed": 0, "bench_weight": 10.0,
             "weights": asdict(LossWeights()), **PRESETS["cpu"]}
 RUNTIME = ("resume", "progress")
