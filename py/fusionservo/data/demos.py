@@ -35,6 +35,7 @@ Folder layout (``format_version`` 1, written to a hidden folder renamed into pla
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -349,11 +350,16 @@ class Demonstrations:
     def K(self) -> np.ndarray:
         return np.asarray(self.meta["K"])
 
+    @functools.cached_property
+    def _meshes(self) -> tuple:
+        """The table and the task's meshes, built once (their textures take a while)."""
+        return obj.table(), TASKS[self.meta["task"]].meshes()
+
     def scene(self, demo: int, frame: int) -> MeshScene:
         """The scene of ``frame`` of ``demo`` with its ground-truth object poses (renders it again)."""
         d = self.demos[demo]
-        spec = TASKS[self.meta["task"]]
-        return _scene(obj.table(), spec.meshes(), d.object_poses[frame], self.K, tuple(self.meta["size"]), d.g_wc)
+        table, meshes = self._meshes
+        return _scene(table, meshes, d.object_poses[frame], self.K, tuple(self.meta["size"]), d.g_wc)
 
 
 def load_demos(root: str | os.PathLike) -> Demonstrations:

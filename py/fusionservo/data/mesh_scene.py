@@ -143,14 +143,15 @@ class MeshScene:
         reference view on the fronto-parallel plane at the median depth it sees, same camera,
         reference pose and background colour (where neither shows anything, both show the same).
         Trained on it, a policy meets 3-D structure only when it servos here."""
-        depth = self.render_rgbd(self.reference_pose).depth
+        view = self.render_rgbd(self.reference_pose)
+        depth = view.depth
         if not np.isfinite(depth).any():
             raise ValueError(f"the reference camera of {self.name!r} sees no surface: there is no depth to put a plane at")
         z = float(np.nanmedian(depth))
         ref = g.pose_to_matrix(self.reference_pose)
         axis, centre = ref[:3, 2], ref[:3, 3]
         # n_wᵀX = d_w with n_w towards the camera: the plane through centre + z·axis.
-        return Scene.from_image(f"planar:{self.name}", self.image, self.K, self.reference_pose,
+        return Scene.from_image(f"planar:{self.name}", view.rgb, self.K, self.reference_pose,
                                 (-axis, float(-axis @ centre - z)), fill=self.fill)
 
     @classmethod

@@ -74,7 +74,7 @@ def warp_losses(rgb_t: torch.Tensor, depth_t: torch.Tensor, mask_t: torch.Tensor
     valid = known_t & trusted & (z1 > 0)
     n = valid.sum().clamp(min=1)
     photo = (rgb_t - sample(rgb_t1, uv)).abs().sum(1)
-    consis = (d_t + (z1 - d_t) - sample(d_t1[:, None], uv)[:, 0]).abs()
+    consis = (z1 - sample(d_t1[:, None], uv)[:, 0]).abs()  # eq. 6's d_t + W is Z' (d_t = Z, W = Z' − Z)
     return torch.where(valid, photo, 0).sum() / n, torch.where(valid, consis, 0).sum() / n
 
 
