@@ -223,3 +223,33 @@ def test_demo(tmp_path):
     # One kill (SIGTERM, the cleaner path's harder case: it must write what it has and exit 143).
     kill_and_rerun(["demo", "--quick", "--quiet", "--out"], tmp_path, 6, "summary.json",
                    lambda out: json.loads((out / "summary.json").read_text())["servo"], signals=(signal.SIGTERM,))
+
+
+def test_demos(tmp_path):
+    import hashlib
+
+    args = ["demos", "--task", "stack-block", "--frames", "90", "--size", "48x96", "--quiet", "--out"]
+
+    def digest(out: Path) -> str:
+        files = sorted(p for p in out.rglob("*.npy"))
+        return hashlib.sha256(b"".join(p.read_bytes() for p in files)).hexdigest() + str([p.name for p in files])
+
+    kill_and_rerun(args, tmp_path, 7, "demos.json", digest)
+
+
+def test_se3_train(tmp_path):
+    from fusionservo.data.demos import DemoSettings, generate_demos
+
+    demos = generate_demos(tmp_path / "demos", "flip-box", DemoSettings(size=(40, 96), frames=24), progress=False).root
+    args = ["se3", "train", "--demos", demos, "--epochs", "3", "--batch-size", "4", "--quiet", "--out"]
+    timing = finish([*args, tmp_path / "ref"], lock_file(tmp_path / "ref"))
+    want = torch.load(tmp_path / "ref" / "model.pt", weights_only=True)["model"]
+    for k, (after, sig) in enumerate(zip(kill_points(timing, 8), SIGNALS)):
+        out = kill_somewhere(fresh_out(args, tmp_path / f"run{k}"), after, sig)
+        if (out / "checkpoint.pt").exists():
+            load_pt(out / "checkpoint.pt", "se3-checkpoint")  # whole, or not there
+        resume = ["--resume"] if (out / "se3.json").exists() else []
+        finish([*args[:-1], *resume, "--out", out])
+        got = torch.load(out / "model.pt", weights_only=True)["model"]
+        assert all(torch.equal(got[key], value) for key, value in want.items())
+        assert not list(out.glob(".*"))

@@ -153,3 +153,11 @@ def clear_leftovers(out: Path) -> None:
     for pattern in (f".{glob.escape(out.name)}.partial-*", f".{glob.escape(out.name)}.old-*"):
         for stale in out.parent.glob(pattern):
             shutil.rmtree(stale, ignore_errors=True)
+
+
+def clear_stale_writes(folder: Path) -> None:
+    """Removes the hidden ``.*.tmp`` files that :func:`~fusionservo._io.atomic_file` writes inside
+    ``folder`` and a killed run left there (a checkpoint or JSON cut short). Call it while
+    holding :func:`output_lock`."""
+    for stale in folder.glob(".*.tmp"):
+        stale.unlink(missing_ok=True)

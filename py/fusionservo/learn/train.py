@@ -72,7 +72,7 @@ from torch.utils.data import DataLoader, DistributedSampler, Subset
 from torch.utils.data import Dataset as TorchDataset
 
 from .. import __version__
-from .._folders import check_out_path, output_lock
+from .._folders import check_out_path, clear_stale_writes, output_lock
 from .._io import sha256_file, write_json_atomic
 from ..data.dataset import fingerprint
 from ..data.dataset import load as load_dataset
@@ -353,8 +353,7 @@ def _check_out(run: Path, resume: bool, clean: bool) -> dict | None:
     if not has_run and run.is_dir() and any(run.iterdir()):
         raise RunError(f"--out {run} is a non-empty folder that is not a run; choose an empty or new folder")
     if clean and has_run:
-        for stale in run.glob(".*.tmp"):
-            stale.unlink(missing_ok=True)  # a checkpoint or JSON write cut short by a killed run
+        clear_stale_writes(run)
     return load_pt(ckpt_path, "checkpoint") if resume and ckpt_path.exists() else None
 
 

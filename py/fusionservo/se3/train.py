@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from .. import geometry as g
-from .._folders import check_replaceable, output_lock
+from .._folders import check_replaceable, clear_stale_writes, output_lock
 from .._io import read_json, write_text_atomic
 from ..data.demos import Demonstrations, load_demos
 from ..learn.run_folder import RunError, load_pt, save_atomic
@@ -141,6 +141,7 @@ def train_se3(config: Mapping) -> Path:
             if same(saved["config"]) != same(json.loads(json.dumps(cfg))):
                 raise RunError(f"{run} was trained with another config; --resume continues a run with the same one "
                                "(only --epochs may change)")
+            clear_stale_writes(run)
             if (run / "checkpoint.pt").is_file():
                 state = load_pt(run / "checkpoint.pt", "se3-checkpoint")
         run.mkdir(parents=True, exist_ok=True)
