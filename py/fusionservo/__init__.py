@@ -30,8 +30,6 @@ import types
 import warnings
 from typing import Any
 
-__version__ = "0.1.0"
-
 _SUBPACKAGES = {"geometry", "data", "maps", "models", "learn", "policy", "loop", "demo", "cli"}
 
 #: Release 0.1's flat modules and where they live now.
@@ -84,7 +82,20 @@ if not any(isinstance(f, _MovedFinder) for f in sys.meta_path):
     sys.meta_path.append(_MovedFinder())
 
 
+def _version() -> str:
+    """The installed distribution's version, i.e. pyproject.toml's (the one place it is written)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(__name__)
+    except PackageNotFoundError:
+        raise AttributeError("fusionservo.__version__: the package is not installed (no distribution metadata); "
+                             "install it with `maturin develop` or from its wheel") from None
+
+
 def __getattr__(name: str) -> Any:
+    if name == "__version__":
+        return _version()
     if name in _SUBPACKAGES:
         return importlib.import_module(f"{__name__}.{name}")
     if name in MOVED:

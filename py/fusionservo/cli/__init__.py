@@ -16,6 +16,14 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _doctor(args: argparse.Namespace) -> int:
+    from ..doctor import format_report, report
+
+    r = report()
+    print(json.dumps(r, indent=2) if args.json else format_report(r))
+    return 0
+
+
 def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
     try:
         values = tuple(float(v) for v in text.split(","))
@@ -131,6 +139,9 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
     ap = _Parser(prog="fusionservo", description="Deep-learning visual servoing with early fusion.")
+    from .. import __version__
+
+    ap.add_argument("--version", action="version", version=f"fusionservo {__version__}")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
     demo = sub.add_parser("demo", help="run the main job on the embedded default scene (or your photograph)")
     demo.add_argument("--out", default="runs/demo", help="report folder (default: runs/demo)")
@@ -139,6 +150,10 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--quick", action="store_true", help="shrink every stage to seconds (a smoke test)")
     demo.add_argument("--quiet", action="store_true", help="no progress bars")
     demo.set_defaults(func=_demo)
+
+    doc = sub.add_parser("doctor", help="print what a bug report needs: versions, CPU features, GPUs, install locations")
+    doc.add_argument("--json", action="store_true", help="the same report as JSON")
+    doc.set_defaults(func=_doctor)
 
     from ..data.scene import BUILTIN_SCENES, DEFAULT_FOV_DEG, DEFAULT_POSE, DEFAULT_SCENE, DEFAULT_SIZE
 
