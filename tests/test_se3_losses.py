@@ -8,7 +8,8 @@ import torch
 
 from fusionservo import geometry as g
 from fusionservo.data.demos import DemoSettings, camera_matrix, generate_demos
-from fusionservo.se3.lie import inverse, se3_exp
+from fusionservo.se3.lie import inverse, se3_exp, se3_log, twist_of
+from fusionservo.se3.network import PoseUNet
 from fusionservo.se3.losses import autoencoder_loss, depth_loss, volume_box, volume_loss
 from fusionservo.se3.warp import moved_points, pair_losses, project, sample, backproject
 
@@ -31,6 +32,35 @@ def test_the_exponential_has_finite_exact_gradients_at_zero_rotation():
     for scale in (0.0, 1e-5, 0.5):
         xi = torch.tensor([[0.1, -0.2, 0.3, scale, -scale, 0.5 * scale]], dtype=torch.float64, requires_grad=True)
         assert torch.autograd.gradcheck(se3_exp, (xi,), eps=1e-6, atol=1e-6)
+
+
+def test_twist_of_a_translation_and_rotation_vector_is_the_log_of_that_pose():
+    rng = np.random.default_rng(1)
+    t, w = rng.normal(0, 1, (32, 3)), rng.normal(0, 1, (32, 3))
+    w *= rng.uniform(0, 3.1, (32, 1)) / np.linalg.norm(w, axis=1, keepdims=True)  # the log's range: ‖ω‖ < π
+    w[:4] *= 1e-7
+    w[4:8] *= 3.0 / np.linalg.norm(w[4:8], axis=1, keepdims=True)
+    pose = np.broadcast_to(np.eye(4), (32, 4, 4)).copy()
+    pose[:, :3, :3], pose[:, :3, 3] = g.so3_exp(w), t
+    xi = twist_of(torch.tensor(t), torch.tensor(w))
+    np.testing.assert_allclose(xi.numpy(), g.se3_log(pose), atol=1e-10)
+    np.testing.assert_allclose(se3_log(torch.tensor(pose)).numpy(), xi.numpy(), atol=1e-10)
+
+
+def test_the_pose_head_turns_the_object_about_its_own_origin():
+    torch.manual_seed(0)
+    nets = {h: PoseUNet((32, 64), width=4, levels=2, hidden=8, head=h) for h in ("twist", "pose")}
+    x = torch.rand(2, 4, 32, 64)
+    with torch.no_grad():
+        start = {h: n.eval()(x).xi for h, n in nets.items()}
+        np.testing.assert_array_equal(start["twist"].numpy(), start["pose"].numpy())  # the same object 1 m ahead
+        for n in nets.values():
+            n.head[-1].bias[3] += 0.3  # the same step of the last layer's ω_x
+        moved = {h: se3_exp(n(x).xi.double())[:, :3, 3] for h, n in nets.items()}
+    np.testing.assert_allclose(moved["pose"].numpy(), [[0.0, 0.0, 1.0]] * 2, atol=1e-6)
+    assert np.linalg.norm(moved["twist"].numpy() - [0.0, 0.0, 1.0], axis=1).min() > 0.1  # swung about the camera
+    with pytest.raises(ValueError, match="head must be one of"):
+        PoseUNet((32, 64), width=4, levels=2, head="quaternion")
 
 
 @pytest.fixture(scope="module")

@@ -87,13 +87,19 @@ def so3_log(R: torch.Tensor) -> torch.Tensor:
 
 def se3_log(g: torch.Tensor) -> torch.Tensor:
     """``(..., 4, 4)`` rigid transforms → twists ``(v, ω)`` ``(..., 6)`` with ``exp`` of them = ``g``."""
-    w = so3_log(g[..., :3, :3])
+    return twist_of(g[..., :3, 3], so3_log(g[..., :3, :3]))
+
+
+def twist_of(t: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """Twists ``(v, ω)`` ``(..., 6)`` of the transforms with translation ``t`` and rotation vector
+    ``w`` (``‖w‖ < 2π``): ``v = V(ω)⁻¹·t`` (the closed form :func:`se3_log` uses), so
+    ``se3_exp`` of them is ``[exp([w]×) | t]``."""
     theta2 = (w * w).sum(-1)
     a, b, _ = _coefficients(theta2)
     small = theta2 < SMALL_ANGLE**2
     # (1 − A/(2B))/θ², which tends to 1/12.
     k = torch.where(small, 1 / 12 + theta2 / 720, (1 - a / (2 * b)) / torch.where(small, torch.ones_like(theta2), theta2))
     W = hat(w)
-    eye = torch.eye(3, dtype=g.dtype, device=g.device).expand(W.shape)
-    v = ((eye - W / 2 + k[..., None, None] * (W @ W)) @ g[..., :3, 3:])[..., 0]
+    eye = torch.eye(3, dtype=w.dtype, device=w.device).expand(W.shape)
+    v = ((eye - W / 2 + k[..., None, None] * (W @ W)) @ t[..., None])[..., 0]
     return torch.cat([v, w], -1)

@@ -10,6 +10,10 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from .lie import twist_of
+
+HEADS = ("twist", "pose")
+
 
 def _block(c_in: int, c_out: int) -> nn.Sequential:
     return nn.Sequential(nn.Conv2d(c_in, c_out, 3, padding=1), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True),
@@ -31,14 +35,23 @@ class PoseUNet(nn.Module):
     sensor depth in metres with missing pixels as 0, ``H`` and ``W`` divisible by ``2^levels``; the
     bottleneck, average-pooled to ``pool``, feeds two fully connected layers (``hidden`` units).
     ``depth_scale`` (metres) sets the completed depth's typical value at initialization, and
-    ``xi_init`` the twist the head predicts before training (the table-top object a metre away)."""
+    ``xi_init`` the twist the head predicts before training (the table-top object a metre away).
+    ``head="twist"`` has the last layer output ``ξ^c`` itself (the seed's); ``head="pose"`` has it
+    output the translation ``t`` and rotation vector ``ω`` of ``cTo`` and maps them to ``ξ^c``
+    (:func:`~.lie.twist_of`): the same features, but a change of ``ω`` turns the object about its
+    own origin instead of also swinging it about the camera by ``∂(V(ω)v)/∂ω`` (≈ ‖v‖/2 per
+    radian, half a metre at the table)."""
 
     def __init__(self, size: tuple[int, int], width: int = 16, levels: int = 4, hidden: int = 256,
-                 depth_scale: float = 1.0, xi_init=(0.0, 0.0, 1.0, 0.0, 0.0, 0.0), pool: tuple[int, int] = (3, 6)):
+                 depth_scale: float = 1.0, xi_init=(0.0, 0.0, 1.0, 0.0, 0.0, 0.0), pool: tuple[int, int] = (3, 6),
+                 head: str = "twist"):
         super().__init__()
         h, w = size
         if h % 2**levels or w % 2**levels:
             raise ValueError(f"image size {h}×{w} must be divisible by 2^levels = {2**levels}")
+        if head not in HEADS:
+            raise ValueError(f"head must be one of {HEADS}, got {head!r}")
+        self.head_kind = head
         chans = [width * 2**k for k in range(levels + 1)]
         self.down = nn.ModuleList([_block(4, chans[0])] + [_block(chans[k], chans[k + 1]) for k in range(levels)])
         self.up = nn.ModuleList([nn.ConvTranspose2d(chans[k + 1], chans[k], 2, stride=2) for k in reversed(range(levels))])
@@ -48,7 +61,7 @@ class PoseUNet(nn.Module):
         self.head = nn.Sequential(nn.AdaptiveAvgPool2d(pool), nn.Flatten(), nn.Linear(chans[-1] * pool[0] * pool[1], hidden),
                                   nn.ReLU(inplace=True), nn.Linear(hidden, 6))
         nn.init.zeros_(self.head[-1].weight)
-        with torch.no_grad():
+        with torch.no_grad():  # ω = 0 at the start: both heads' outputs are then the same numbers
             self.head[-1].bias.copy_(torch.as_tensor(xi_init, dtype=torch.float32))
         self.depth_scale = float(depth_scale)
 
@@ -60,6 +73,8 @@ class PoseUNet(nn.Module):
             x = block(x if k == 0 else nn.functional.max_pool2d(x, 2))
             skips.append(x)
         xi = self.head(x)
+        if self.head_kind == "pose":
+            xi = twist_of(xi[:, :3], xi[:, 3:])
         for up, merge, skip in zip(self.up, self.merge, reversed(skips[:-1])):
             x = merge(torch.cat([up(x), skip], 1))
         y = self.out(x)

@@ -33,13 +33,13 @@ from .._io import read_json, write_text_atomic
 from ..data.demos import Demonstrations, load_demos
 from ..learn.run_folder import RunError, load_pt, save_atomic
 from .losses import bench_loss
-from .network import PoseUNet, network_input
+from .network import HEADS, PoseUNet, network_input
 from .objective import LossWeights, siamese_loss
 from .presets import PRESETS
 
 FORMAT_VERSION = 1
 META = "se3.json"
-DEFAULTS = {"demos": None, "out": None, "mode": "self", "preset": "cpu", "seed": 0, "bench_weight": 10.0,
+DEFAULTS = {"demos": None, "out": None, "mode": "self", "preset": "cpu", "seed": 0, "bench_weight": 10.0, "head": "twist",
             "weights": asdict(LossWeights()), **PRESETS["cpu"]}
 RUNTIME = ("resume", "progress")
 
@@ -54,6 +54,8 @@ def resolve(config: Mapping) -> dict:
         raise ValueError(f"unknown preset {preset!r}; choose one of {tuple(PRESETS)}")
     cfg = {**DEFAULTS, **PRESETS[preset], **{k: v for k, v in config.items() if k not in RUNTIME}}
     cfg["weights"] = asdict(LossWeights(**{**asdict(LossWeights()), **dict(config.get("weights") or {})}))
+    if cfg["head"] not in HEADS:
+        raise ValueError(f"head must be one of {HEADS}, got {cfg['head']!r}")
     if cfg["mode"] not in ("self", "semi"):
         raise ValueError(f"mode must be 'self' (fully self-supervised) or 'semi' (+ end poses), got {cfg['mode']!r}")
     for key in ("demos", "out"):
@@ -116,8 +118,8 @@ def _ends(frames: list[dict]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor,
 
 
 def build_model(cfg: Mapping) -> PoseUNet:
-    """The network of a run (its twist head starts at an object 1 m ahead of the camera)."""
-    return PoseUNet(tuple(cfg["input_size"]), cfg["width"], cfg["levels"], cfg["hidden"])
+    """The network of a run (its head starts at an object 1 m ahead of the camera)."""
+    return PoseUNet(tuple(cfg["input_size"]), cfg["width"], cfg["levels"], cfg["hidden"], head=cfg.get("head", "twist"))
 
 
 def _fingerprint(demos: Demonstrations) -> dict:
