@@ -23,6 +23,7 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -51,12 +52,25 @@ def steps_per_s(scene, controller, steps: int, **kw) -> float:
     return (len(r.time) - 1) / (time.perf_counter() - t0)
 
 
+def loop_env(base: dict | None = None) -> dict:
+    """The environment for building and running ``fusionservo-loop`` from this interpreter, activated
+    or not, as ``source VENV/bin/activate`` sets it: the embedded Python finds the virtual
+    environment's packages through ``VIRTUAL_ENV``, and cargo's PyO3 finds its ``python3`` first on
+    ``PATH`` (the interpreter an activated build links), so ``VENV/bin/python bench/bench_loop.py`` works as is."""
+    env = dict(os.environ if base is None else base)
+    if sys.prefix != sys.base_prefix:  # a virtual environment: the embedded interpreter starts from the base one
+        env["VIRTUAL_ENV"] = sys.prefix
+        env["PATH"] = os.pathsep.join([str(Path(sys.prefix) / "bin"), env.get("PATH", "")])
+    return env
+
+
 def binary_steps_per_s(scene, ds_root: Path, policy_path: Path, steps: int, tmp: Path) -> float | None:
     """Steps/s of ``fusionservo-loop`` (release) running the policy, or None without cargo."""
     if shutil.which("cargo") is None:
         return None
     root = Path(__file__).resolve().parents[1]
-    subprocess.run(["cargo", "build", "--release", "-q", "-p", "fusionservo-cli"], cwd=root, check=True)
+    env = loop_env()
+    subprocess.run(["cargo", "build", "--release", "-q", "-p", "fusionservo-cli"], cwd=root, check=True, env=env)
     meta = json.loads(subprocess.run(["cargo", "metadata", "--format-version", "1", "--no-deps"], cwd=root,
                                      check=True, capture_output=True, text=True).stdout)
     binary = Path(meta["target_directory"]) / "release" / "fusionservo-loop"
@@ -66,7 +80,7 @@ def binary_steps_per_s(scene, ds_root: Path, policy_path: Path, steps: int, tmp:
         cfg.write_text(json.dumps({"dataset": str(ds_root), "controller": str(policy_path), "max_steps": n,
                                    "starts": start_poses(scene, 1, 1000).tolist(), "out": str(tmp / f"loop{n}"), "mcap": False}))
         t0 = time.perf_counter()
-        done = subprocess.run([str(binary), str(cfg)], capture_output=True, text=True, env=os.environ.copy())
+        done = subprocess.run([str(binary), str(cfg)], capture_output=True, text=True, env=env)
         elapsed = time.perf_counter() - t0
         if done.returncode != 0:
             raise RuntimeError(f"fusionservo-loop failed: {done.stderr.strip()}")

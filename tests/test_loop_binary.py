@@ -23,11 +23,27 @@ from test_learning_fixtures import make_dataset
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _activated() -> dict:
+    env = dict(os.environ)
+    if sys.prefix != sys.base_prefix:
+        env["VIRTUAL_ENV"] = sys.prefix
+        env["PATH"] = os.pathsep.join([str(Path(sys.prefix) / "bin"), env["PATH"]])
+    return env
+
+
+def _bare() -> dict:
+    """The environment with the tests' virtual environment not activated: no VIRTUAL_ENV, not on PATH."""
+    env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", "PYTHONPATH", "PYTHONHOME")}
+    env["PATH"] = os.pathsep.join(p for p in env["PATH"].split(os.pathsep) if not p.startswith(sys.prefix))
+    return env
+
+
 @pytest.fixture(scope="module")
 def binary() -> Path:
     if shutil.which("cargo") is None:
         pytest.skip("cargo is not installed")
-    subprocess.run(["cargo", "build", "-q", "-p", "fusionservo-cli"], cwd=ROOT, check=True)
+    # Built as from the activated environment (scripts/run.sh): PyO3 links the tests' interpreter.
+    subprocess.run(["cargo", "build", "-q", "-p", "fusionservo-cli"], cwd=ROOT, check=True, env=_activated())
     meta = subprocess.run(["cargo", "metadata", "--format-version", "1", "--no-deps"], cwd=ROOT, check=True,
                           capture_output=True, text=True)
     return Path(json.loads(meta.stdout)["target_directory"]) / "debug" / "fusionservo-loop"
@@ -92,11 +108,9 @@ def test_policy_errors_exit_2_and_write_nothing(binary, policy, tmp_path):
     assert missing.stderr.startswith(f"fusionservo-loop: error: cannot load the policy {tmp_path / 'none.onnx'}")
     assert not (tmp_path / "out").exists()
 
-    # Outside the environment: an embedded interpreter finds a virtual environment through
-    # VIRTUAL_ENV or through its python3 on PATH.
-    bare = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", "PYTHONPATH")}
-    bare["PATH"] = os.pathsep.join(p for p in bare["PATH"].split(os.pathsep) if not p.startswith(sys.prefix))
-    outside = run_binary(binary, {**base, "controller": str(model)}, tmp_path, env=bare)
+    # VIRTUAL_ENV naming an environment without fusionservo: it wins over the one built in, and the error says so.
+    (tmp_path / "empty-venv").mkdir()
+    outside = run_binary(binary, {**base, "controller": str(model)}, tmp_path, env={**_bare(), "VIRTUAL_ENV": str(tmp_path / "empty-venv")})
     assert outside.returncode == 2
     assert "cannot import fusionservo" in outside.stderr and "VIRTUAL_ENV" in outside.stderr
     assert len(outside.stderr.splitlines()) == 1 and not (tmp_path / "out").exists()
@@ -108,3 +122,30 @@ def test_policy_errors_exit_2_and_write_nothing(binary, policy, tmp_path):
 
     wrong = run_binary(binary, {**base, "controller": "model.h5"}, tmp_path)
     assert wrong.returncode == 2 and 'expected "pbvs", "label", "label-printed", "ibvs" or a .onnx / .pt policy file' in wrong.stderr
+
+
+def test_benchmark_runs_the_binary_from_a_venv_that_is_not_activated(binary, policy, tmp_path):
+    """``VENV/bin/python bench/bench_loop.py`` with no ``activate``: the benchmark hands the binary the
+    environment of the interpreter it runs in (``bench_loop.loop_env``), so the embedded Python imports fusionservo."""
+    if sys.prefix == sys.base_prefix:
+        pytest.skip("the tests do not run in a virtual environment")
+    model, ds = policy
+    config = tmp_path / "episodes.json"
+    config.write_text(json.dumps({"dataset": str(ds.root), "controller": str(model), "max_steps": 3, "out": str(tmp_path / "out"),
+                                  "starts": [ds.scene().reference_pose.tolist()], "mcap": False}))
+    code = f"""
+import subprocess, sys
+sys.path.insert(0, {str(ROOT / 'bench')!r})
+from bench_loop import loop_env
+done = subprocess.run([{str(binary)!r}, {str(config)!r}], capture_output=True, text=True, env=loop_env())
+sys.stderr.write(done.stderr)
+sys.exit(done.returncode)
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=_bare(), timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert json.loads((tmp_path / "out" / "summary.json").read_text())["episodes"][0]["metrics"]["steps"] >= 1
+    # The binary alone, venv not activated: it finds the environment it was built in.
+    config.write_text(config.read_text().replace(str(tmp_path / "out"), str(tmp_path / "out2")))
+    alone = subprocess.run([str(binary), str(config)], capture_output=True, text=True, env=_bare(), timeout=300)
+    assert alone.returncode == 0, alone.stderr
+    assert (tmp_path / "out2" / "summary.json").is_file()

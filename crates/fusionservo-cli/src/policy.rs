@@ -18,30 +18,40 @@ mod embedded {
         name: String,
     }
 
-    /// Puts the active virtual environment's packages on the path: an embedded interpreter
-    /// starts from the base installation, whose site-packages lack `fusionservo` and torch.
+    /// Puts a virtual environment's packages on the path: an embedded interpreter starts from the
+    /// base installation, whose site-packages lack `fusionservo` and torch. The environment is
+    /// `VIRTUAL_ENV` when set, else the one this binary was built in (`build_python`'s, when it is one).
     const SITE: &std::ffi::CStr = c"
 import os, site, sys
 venv = os.environ.get('VIRTUAL_ENV')
+built_in = os.path.dirname(os.path.dirname(build_python)) if build_python else ''
+if not venv and built_in and os.path.isfile(os.path.join(built_in, 'pyvenv.cfg')):
+    venv = built_in
 if venv:
     site.addsitedir(os.path.join(venv, 'lib', f'python{sys.version_info[0]}.{sys.version_info[1]}', 'site-packages'))
 ";
+
+    /// The interpreter PyO3 built this binary against (see build.rs).
+    const BUILD_PYTHON: &str = env!("FUSIONSERVO_BUILD_PYTHON");
 
     impl Policy {
         /// Loads `path` with `fusionservo.servo.load_controller` and asks it for one command on
         /// `probe`, so a policy for other images fails before any episode; `name` labels its episodes.
         pub fn load(path: &Path, name: String, probe: &Observation<'_>) -> Result<Policy, String> {
             Python::attach(|py| {
-                py.run(SITE, None, None).map_err(|e| format!("embedded Python: {e}"))?;
+                let globals = pyo3::types::PyDict::new(py);
+                globals.set_item("build_python", BUILD_PYTHON).map_err(|e| format!("embedded Python: {e}"))?;
+                py.run(SITE, Some(&globals), None).map_err(|e| format!("embedded Python: {e}"))?;
                 let servo = py.import("fusionservo.servo").map_err(|e| {
                     let sys = py.import("sys").ok();
                     let get = |a: &str| sys.as_ref().and_then(|s| s.getattr(a).ok()).map_or_else(String::new, |v| v.to_string());
                     format!(
                         "embedded Python {} (prefix {}) cannot import fusionservo: {e}; expected the fusionservo \
-                         package installed in that Python or in the virtual environment named by VIRTUAL_ENV \
-                         (run from the activated environment: VIRTUAL_ENV set, or its python3 first on PATH)",
+                         package installed in that Python, in the virtual environment named by VIRTUAL_ENV, or in \
+                         the one this binary was built in (built against {})",
                         get("version").split_whitespace().next().unwrap_or(""),
-                        get("prefix")
+                        get("prefix"),
+                        if BUILD_PYTHON.is_empty() { "an unknown interpreter" } else { BUILD_PYTHON }
                     )
                 })?;
                 let callable = servo
