@@ -49,9 +49,33 @@ def test_quick_demo_writes_the_whole_report(tmp_path, capsys):
     assert "Offline evaluation" in index and "Closed loop on the UR5" in index
     for fig in ("label_law.png", "servo-sampled/pixel_mse.png", "servo-online/montage.png"):
         assert (tmp_path / fig).is_file()
+    # Each scenario's budget is said above its table; the picture is an animation of desired | current | difference.
+    assert summary["servo_budget"] == {"sampled": {"max_steps": 15, "dt": 0.04}, "seed000-online": {"max_steps": 20, "dt": 0.04}}
+    assert "Each episode has 20 steps of 0.04 s" in index and "`max_steps` out of steps" in index
+    from PIL import Image
+
+    with Image.open(tmp_path / summary["picture"]) as gif:
+        assert gif.format == "GIF" and gif.n_frames > 1 and gif.size == (3 * 128, 128)
+    assert f"]({summary['picture']})" in index
     assert "report written to" in capsys.readouterr().out
 
 
 def test_label_law_stage_rejects_bad_timing(tmp_path):
     with pytest.raises(ValueError, match="need dt > 0"):
         label_law_check(tmp_path, dt=-1.0)
+
+
+def test_online_budget_lets_pbvs_reach_strict_success(tmp_path):
+    """The demo's seed 000 online budget is enough for the PBVS oracle at λ = 0.25 to reach 1 mm / 0.1°
+    (exp(−λt) from 0.198 m / 0.502 rad needs ≈ 560 steps of 0.04 s; 250 or 500 are not)."""
+    from fusionservo.data.scene import Scene
+    from fusionservo.demo import DemoBudget
+    from fusionservo.loop.servo import LoopSettings, run_servo
+
+    scene = Scene.load("builtin:coffee", DemoBudget().size)
+    steps = DemoBudget().online_max_steps
+    needed = np.log(max(0.198 / 1e-3, 0.502 / np.deg2rad(0.1))) / (0.25 * 0.04)
+    assert steps > needed > 500
+    agg = run_servo(scene, ["pbvs"], tmp_path / "online", scenario="seed000-online", settings=LoopSettings(max_steps=steps),
+                    mcap=False, progress=False)["aggregate"]["pbvs"]
+    assert agg["success_rate"] == 1.0 and agg["strict_success_rate"] == 1.0, agg

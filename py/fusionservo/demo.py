@@ -12,8 +12,11 @@
 7. ``servo``: closed-loop episodes on the UR5 from held-out starts and from seed 000's online
    scenario: PBVS (ground truth), photometric servoing alone, both policies alone (antisymmetric,
    see :class:`fusionservo.loop.servo.PolicyController`), and coarse-to-fine (the no-fusion
-   policy, then photometric servoing);
-8. ``REPORT/index.md`` with every table and figure.
+   policy, then photometric servoing), each scenario with the step budget it needs (seed 000's
+   online displacement takes λ = 0.25 about 560 steps of 0.04 s to 1 mm / 0.1°);
+8. ``REPORT/episode.gif``: the coarse-to-fine episode from the first held-out start, desired |
+   current | difference (the picture on the README's first screen);
+9. ``REPORT/index.md`` with every table and figure.
 
 The default budget fits ≈ 15 minutes on a 2-core machine; ``quick=True`` shrinks every stage
 to seconds (for tests), and the numbers it prints are then meaningless beyond "it runs".
@@ -44,11 +47,13 @@ class DemoBudget:
     dagger: tuple = (("starts", 20), ("steps", 200), ("every", 4), ("epochs", 1), ("pairs", 2000))
     episodes: int = 10
     max_steps: int = 500
+    #: Seed 000's online start is 0.198 m / 0.502 rad away: PBVS's exp(−λt) needs ≈ 560 steps to 1 mm / 0.1°.
+    online_max_steps: int = 1000
 
 
 QUICK = DemoBudget(n_images=12, size=48, train=(("epochs", 1), ("train_pairs_per_epoch", 32), ("val_pairs", 16),
                                                ("eval_pairs", 32), ("input_size", 32), ("batch_size", 8), ("norm_pairs", 16)),
-                   dagger=(("starts", 2), ("steps", 6), ("every", 2), ("epochs", 1), ("pairs", 16)), episodes=2, max_steps=15)
+                   dagger=(("starts", 2), ("steps", 6), ("every", 2), ("epochs", 1), ("pairs", 16)), episodes=2, max_steps=15, online_max_steps=20)
 
 
 #: The laws of the label-law check, by loop controller name.
@@ -110,6 +115,31 @@ def label_law_check(out: Path, lam: float = 0.25, dt: float = 0.04, duration: fl
     }
 
 
+def episode_gif(scene, result, path: Path, frames: int = 16, tile: int = 128) -> str:
+    """Writes ``path`` (a looping GIF): per frame the desired view, the current view and their
+    absolute difference, at ``frames`` evenly spaced steps of the episode ``result`` (re-rendered
+    from its poses); returns the file name."""
+    from PIL import Image, ImageDraw
+
+    steps = np.unique(np.linspace(0, len(result.time) - 1, frames).round().astype(int))
+    views = scene.render(result.poses[steps])
+    desired = result.desired_image.astype(np.int16)
+    images = []
+    for k, view in zip(steps, views):
+        diff = np.abs(view.astype(np.int16) - desired).astype(np.uint8)
+        strip = np.concatenate([result.desired_image, view, diff], axis=1)
+        h, w = view.shape[:2]
+        im = Image.fromarray(strip).resize((3 * tile, max(1, round(tile * h / w))), Image.Resampling.BILINEAR)
+        draw = ImageDraw.Draw(im)
+        for i, label in enumerate(("desired", f"current, t = {result.time[k]:.1f} s", "|desired − current|")):
+            draw.text((i * tile + 3, 2), label, fill=(255, 255, 255), stroke_width=1, stroke_fill=(0, 0, 0))
+        images.append(im.quantize(colors=128, method=Image.Quantize.MEDIANCUT))
+    # Hold the last frame: the converged view is the point of the picture.
+    durations = [250] * (len(images) - 1) + [1500]
+    images[0].save(path, save_all=True, append_images=images[1:], duration=durations, loop=0, optimize=True)
+    return path.name
+
+
 def _stage(name: str, log: list, fn, *args, **kw):
     t0 = time.perf_counter()
     print(f"[demo] {name} …", flush=True)
@@ -138,7 +168,7 @@ def run_demo(out: str | os.PathLike = "runs/demo", quick: bool = False, progress
     from .learn.train import train
     from .loop.coarse_to_fine import CoarseToFine
     from .loop.photometric import PhotometricServo
-    from .loop.servo import LoopSettings, PolicyController, run_servo
+    from .loop.servo import LoopSettings, PolicyController, run_episodes, run_servo, start_poses
     from .maps import MapSpec, compute_maps
     from .policy import load_policy
 
@@ -167,18 +197,25 @@ def run_demo(out: str | os.PathLike = "runs/demo", quick: bool = False, progress
         controllers = ["pbvs", photometric, *policies.values(),
                        CoarseToFine(policies["no-fusion"], photometric, name="coarse-to-fine")]
         settings = LoopSettings(max_steps=budget.max_steps)
+        online = LoopSettings(max_steps=budget.online_max_steps)
         servo_runs = {
             "sampled": _stage("servo sampled starts", log, run_servo, the_scene, controllers, out / "servo-sampled",
                               episodes=budget.episodes, seed=1000, settings=settings, progress=progress),
             "seed000-online": _stage("servo seed 000 online", log, run_servo, the_scene, controllers, out / "servo-online",
-                                     scenario="seed000-online", settings=settings, progress=progress),
+                                     scenario="seed000-online", settings=online, progress=progress),
         }
+        for key, s in (("sampled", settings), ("seed000-online", online)):
+            servo_runs[key]["budget"] = {"max_steps": s.max_steps, "dt": s.dt}
+        (first,) = _stage("episode picture", log, run_episodes, the_scene, controllers[-1], start_poses(the_scene, 1, 1000),
+                          settings=settings)
+        gif = episode_gif(the_scene, first, out / "episode.gif")
         summary = {"scene": scene, "budget": {k: (dict(v) if k in ("train", "dagger") else v)
                                               for k, v in budget.__dict__.items()},
                    "quick": quick, "training": "the servo preset (learn.config) with the budget's train keys overriding "
                                                "it, then one DAgger round with the budget's dagger keys",
                    "label_law": law, "dataset": str(ds.root), "offline": offline,
-                   "servo": {k: v["aggregate"] for k, v in servo_runs.items()}, "stages": log}
+                   "servo": {k: v["aggregate"] for k, v in servo_runs.items()},
+                   "servo_budget": {k: v["budget"] for k, v in servo_runs.items()}, "picture": gif, "stages": log}
         write_json_atomic(out / "summary.json", summary, default=float)
         _write_index(out, summary, servo_runs)
         return summary
@@ -195,7 +232,7 @@ def _write_index(out: Path, summary: dict, servo_runs: dict) -> None:
     first = next(iter(summary["offline"].values()))
     off_rows.append(["PBVS λ=0.72 MSE ×10⁻⁶"] + [f"{v:.4g}" for v in first["pbvs"]["mse_paper"]["seed000_x1e-6_rad"]])
     lines = [
-        "# fusionservo demo report", "",
+        "# fusionservo demo report", "", f"![coarse-to-fine episode: desired, current, difference]({summary['picture']})", "",
         f"Scene `{summary['scene']}`. Networks: the `servo` preset cut to "
         + ", ".join(f"{k} = {v}" for k, v in summary["budget"]["train"].items()) + ", then one DAgger round ("
         + ", ".join(f"{k} = {v}" for k, v in summary["budget"]["dagger"].items()) + "); policies run antisymmetric. "
@@ -215,7 +252,11 @@ def _write_index(out: Path, summary: dict, servo_runs: dict) -> None:
                  f"{a['median_final_translation_error_m']:.2e}", f"{a['median_final_rotation_error_rad']:.2e}",
                  f"{a['median_final_pixel_mse']:.1f}", f"{a['mean_sign_changes']:.1f}", a["stop_reasons"]]
                 for n, a in run["aggregate"].items()]
+        b = run["budget"]
         lines += [f"## Closed loop on the UR5: {key}", "",
+                  f"Each episode has {b['max_steps']} steps of {b['dt']} s ({b['max_steps'] * b['dt']:.0f} s); the last column "
+                  "says why each stopped: `converged` at the goal, `max_steps` out of steps (slow, not failed), "
+                  "`diverged`, `lost_view`, `collision`, `joint_limit`, `singularity` or `invalid_command` failed.", "",
                   _table(rows, ["controller", "episodes", "success (1 cm, 1°)", "strict (1 mm, 0.1°)", "median ‖t‖ (m)",
                                 "median θ (rad)", "median pixel MSE", "sign changes", "stops"]), "",
                   *(f"![{f}]({folder}/{f})" for f in run["figures"]), ""]
