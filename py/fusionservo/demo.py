@@ -115,7 +115,7 @@ def label_law_check(out: Path, lam: float = 0.25, dt: float = 0.04, duration: fl
     }
 
 
-def episode_gif(scene, result, path: Path, frames: int = 16, tile: int = 128) -> str:
+def episode_gif(scene, result, path: Path, frames: int = 12, tile: int = 128) -> str:
     """Writes ``path`` (a looping GIF): per frame the desired view, the current view and their
     absolute difference, at ``frames`` evenly spaced steps of the episode ``result`` (re-rendered
     from its poses); returns the file name."""
@@ -131,7 +131,7 @@ def episode_gif(scene, result, path: Path, frames: int = 16, tile: int = 128) ->
         h, w = view.shape[:2]
         im = Image.fromarray(strip).resize((3 * tile, max(1, round(tile * h / w))), Image.Resampling.BILINEAR)
         draw = ImageDraw.Draw(im)
-        for i, label in enumerate(("desired", f"current, t = {result.time[k]:.1f} s", "|desired − current|")):
+        for i, label in enumerate(("desired", f"current, t = {result.time[k]:.1f} s", "|desired - current|")):
             draw.text((i * tile + 3, 2), label, fill=(255, 255, 255), stroke_width=1, stroke_fill=(0, 0, 0))
         images.append(im.quantize(colors=128, method=Image.Quantize.MEDIANCUT))
     # Hold the last frame: the converged view is the point of the picture.
