@@ -2,7 +2,8 @@
 # One entry point for a fresh machine: creates the virtual environment (outside the clone, so it
 # is built once), installs the Python dependencies, builds the wheel, then runs
 #   demo [ARGS]  the main job, `fusionservo demo` on the embedded default scene
-#   test [ARGS]  lint (clippy, ruff), every test: cargo test of the Rust crates, then pytest (ARGS go to pytest)
+#   test [ARGS]  lint (clippy, ruff), the documentation site (mkdocs build --strict), every test: cargo test
+#                of the Rust crates, then pytest (ARGS go to pytest)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -32,5 +33,9 @@ fi
 # Lint first: a warning fails the run (clippy on every target, ruff on the Python tree).
 cargo clippy --workspace --all-targets -q -- -D warnings
 ruff check py tests bench
+# The documentation: a broken link, snippet or docstring reference fails the run; built outside the clone.
+site=$(mktemp -d)
+NO_MKDOCS_2_WARNING=1 mkdocs build --strict --site-dir "$site"  # not -q: it hides the warnings strict counts
+rm -rf "$site"
 cargo test --workspace --exclude fusionservo-py -q
 python -m pytest "$@"
