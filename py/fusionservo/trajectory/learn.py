@@ -11,7 +11,7 @@ The model (``shared/CONVENTIONS.md`` § seed 002 traps):
 
 Σ^(y)_k is diagonal, per demonstration by default (seed 002's demonstrations are estimated from
 different viewpoints) or one ``"shared"`` by all. Σ^(z) is white-noise acceleration per coordinate,
-``q_i·[[1/3, 1/2], [1/2, 1]]`` on ``(ξ_i, Δξ_i)`` (:func:`process_noise`).
+``q_i·[[1/3, 1/2], [1/2, 1]]`` on ``(ξ_i, Δξ_i)`` (:func:`white_acceleration_noise`).
 
 Learning maximizes ``log p(y, τ | Σ^(z), Σ^(y), d)`` by coordinate ascent, as Coates et al. §3:
 
@@ -32,7 +32,7 @@ It stops when ``log p(y, τ)`` gains less than ``tol·|log p|`` over an iteratio
 EM step loses, or after ``iterations`` E-steps; the best iterate is returned. Initialisation:
 each demonstration scaled uniformly onto ``[0, T − 1]`` (``τ^k_j = round(j·(T − 1)/(N_k − 1))``),
 ``ξ̄`` the mean of the demonstrations interpolated at those times, ``Δξ̄`` its finite difference,
-Σ^(y)_k the variance of each demonstration about ``ξ̄``, ``q`` a power of ten times the variance
+Σ^(y)_k a sixth of the variance of each demonstration's second difference (white noise's), ``q`` a power of ten times the variance
 of ``ξ̄``'s second difference, the one of highest likelihood.
 """
 
@@ -62,7 +62,7 @@ _WHITE_ACCELERATION = np.array([[1 / 3, 1 / 2], [1 / 2, 1.0]])
 INITIAL_PROCESS_NOISE = 1e-2
 
 
-def process_noise(q: np.ndarray) -> np.ndarray:
+def white_acceleration_noise(q: np.ndarray) -> np.ndarray:
     """Σ^(z) ``12×12`` from the per-coordinate scales ``q`` ``(6,)``: ``q_i·B`` on ``(ξ_i, Δξ_i)``."""
     Q = np.zeros((12, 12))
     i = np.arange(6)
@@ -85,7 +85,7 @@ class Fit:
         increment: ``T×6`` smoothed mean of ``Δξ_t``.
         log_likelihood: ``log p(y, τ)`` after each E-step (``log p(y)`` for a known alignment).
         observation_noise: ``K×6`` diagonal of each ``Σ^(y)_k`` (equal rows when shared).
-        process_noise: ``12`` diagonal of ``Σ^(z)`` (ξ then Δξ).
+        process_noise: ``12×12`` Σ^(z) over ``[ξ; Δξ]`` (:func:`white_acceleration_noise`).
         dynamics: the process model's name.
     """
 
@@ -144,8 +144,8 @@ class _EM:
         self.floor = VARIANCE_FLOOR * np.concatenate([scale, np.var(x_ref[:, 6:], 0) + np.finfo(float).tiny])
         self.mu0 = x_ref[0].copy()
         self.P0 = np.diag(PRIOR_SCALE * np.concatenate([scale, np.var(x_ref[:, 6:], 0)]) + self.floor)
-        resid = (self.y - x_ref[self.index, :6]) ** 2
-        self.R = self._pool(resid)
+        # white noise of variance σ² gives its second difference 6σ²; the motion adds a little
+        self.R = self._pool(np.concatenate([np.repeat(np.var(np.diff(y, 2, axis=0), 0, keepdims=True) / 6, len(y), 0) for y in ys]))
         self.q = np.maximum(np.var(np.diff(x_ref[:, :6], 2, axis=0), 0), self.floor[6:])
         self._scale_process_noise()
 
@@ -190,7 +190,7 @@ class _EM:
     @property
     def Q(self) -> np.ndarray:
         """Σ^(z) ``12×12``: ``q_i·B`` on ``(ξ_i, Δξ_i)``."""
-        return process_noise(self.q)
+        return white_acceleration_noise(self.q)
 
     def snapshot(self) -> tuple:
         return self.q.copy(), self.R.copy(), self.x_ref.copy(), self.index.copy(), self.offset.copy()
@@ -199,8 +199,8 @@ class _EM:
         self.q, self.R, self.x_ref, self.index, self.offset = state
 
     def m_step(self, sm: Smoothed, F: np.ndarray, b: np.ndarray, relax: float) -> None:
-        """The closed-form updates of Σ^(z), Σ^(y), taken ``relax`` times as far in log-variance
-        (Salakhutdinov & Roweis 2003's adaptive over-relaxed EM; ``relax = 1`` is plain EM)."""
+        """The closed-form updates of Σ^(y) and of ``q``, the latter taken ``relax`` times as far in
+        log-variance (adaptive over-relaxed EM; ``relax = 1`` is plain EM)."""
         x, P = sm.mean, sm.cov
         e = x[1:] - np.einsum("tij,tj->ti", F, x[:-1]) - b
         FC = F @ np.swapaxes(sm.cross, 1, 2)  # F·Cᵀ, C = Cov(x_{t+1}, x_t)
