@@ -60,3 +60,4 @@ def left_jacobian_inverse(xi: np.ndarray) -> np.ndarray:
     top = np.concatenate([j_inv, -j_inv @ Q @ j_inv], -1)
     bottom = np.concatenate([np.zeros_like(W), j_inv], -1)
     return np.concatenate([top, bottom], -2)
+
