@@ -204,6 +204,30 @@ def test_a_short_siamese_training_lowers_the_loss_and_repeats_exactly(tmp_path):
         PoseUNet((30, 64), levels=2)
 
 
+def test_the_sensor_depth_warp_uses_the_measured_depth_and_not_the_decoder(tmp_path):
+    from fusionservo.se3.network import PoseUNet, network_input
+    from fusionservo.se3.objective import siamese_loss
+
+    d = generate_demos(tmp_path / "box", "flip-box", DemoSettings(size=(32, 64), frames=20), progress=False)
+    demo = d.demos[0]
+    ts = np.arange(0, len(demo.phase) - 1, 3)
+    pairs = lambda a: torch.tensor(np.stack([np.asarray(a)[ts], np.asarray(a)[ts + 1]], 1))  # noqa: E731
+    rgb, depth, mask = pairs(demo.left), pairs(demo.depth), pairs(demo.mask) == 2
+    K = torch.tensor(d.K)
+    torch.manual_seed(1)
+    model = PoseUNet((32, 64), width=4, levels=2, hidden=8)
+    with torch.no_grad():
+        for p in model.head[-1].parameters():
+            p.add_(0.05 * torch.randn_like(p))  # poses that differ between the frames
+        _, parts = siamese_loss(model, rgb, depth, mask, K, warp_depth="sensor")
+        poses = tuple(se3_exp(model(network_input(rgb[:, i], depth[:, i])).xi) for i in (0, 1))
+    images = tuple(rgb[:, i].permute(0, 3, 1, 2).float() / 255 for i in (0, 1))
+    photo, consis = pair_losses(images, (depth[:, 0].float(), depth[:, 1].float()), (mask[:, 0], mask[:, 1]), poses, K.float())
+    assert parts["photo"] == pytest.approx(float(photo), rel=1e-6) and parts["consis"] == pytest.approx(float(consis), rel=1e-6)
+    with pytest.raises(ValueError, match="warp_depth must be one of"):
+        siamese_loss(model, rgb, depth, mask, K, warp_depth="true")
+
+
 def test_the_logarithm_inverts_the_exponential_and_matches_the_rust_one():
     from fusionservo.se3.lie import se3_log
 

@@ -15,6 +15,9 @@ from .network import PoseUNet, network_input
 from .warp import pair_losses
 
 
+WARP_DEPTHS = ("completed", "sensor")
+
+
 @dataclass(frozen=True)
 class LossWeights:
     """Weights of the terms and the volume box's margin (metres)."""
@@ -28,10 +31,14 @@ class LossWeights:
 
 
 def siamese_loss(model: PoseUNet, rgb: torch.Tensor, depth: torch.Tensor, mask: torch.Tensor, K: torch.Tensor,
-                 weights: LossWeights = LossWeights()) -> tuple[torch.Tensor, dict[str, float]]:
+                 weights: LossWeights = LossWeights(), warp_depth: str = "completed") -> tuple[torch.Tensor, dict[str, float]]:
     """The weighted loss of a batch of pairs and its terms: ``rgb`` ``(B, 2, H, W, 3)`` uint8,
     ``depth`` ``(B, 2, H, W)`` metres (NaN lost), ``mask`` ``(B, 2, H, W)`` bool (the object),
-    frame 0 at t and frame 1 at t+1."""
+    frame 0 at t and frame 1 at t+1. ``warp_depth="completed"`` back-projects the network's
+    completed depth in eqs. 2–6 (the seed's); ``"sensor"`` the measured one, its missing pixels
+    left out of eqs. 5–6."""
+    if warp_depth not in WARP_DEPTHS:
+        raise ValueError(f"warp_depth must be one of {WARP_DEPTHS}, got {warp_depth!r}")
     if rgb.ndim != 5 or rgb.shape[1] != 2 or depth.shape != rgb.shape[:4] or mask.shape != rgb.shape[:4]:
         raise ValueError(f"a batch of pairs is rgb (B, 2, H, W, 3), depth and mask (B, 2, H, W); got {tuple(rgb.shape)}, "
                          f"{tuple(depth.shape)}, {tuple(mask.shape)}")
@@ -39,7 +46,8 @@ def siamese_loss(model: PoseUNet, rgb: torch.Tensor, depth: torch.Tensor, mask: 
     images = tuple(rgb[:, i].permute(0, 3, 1, 2).float() / 255 for i in (0, 1))
     poses = tuple(se3_exp(o.xi) for o in outs)
     K = K.to(torch.float32)
-    photo, consis = pair_losses(images, tuple(o.depth for o in outs), (mask[:, 0], mask[:, 1]), poses, K)
+    warped = tuple(o.depth for o in outs) if warp_depth == "completed" else (depth[:, 0].float(), depth[:, 1].float())
+    photo, consis = pair_losses(images, warped, (mask[:, 0], mask[:, 1]), poses, K)
     vol = sum(volume_loss(g[:, :3, 3], *volume_box(depth[:, i].float(), mask[:, i], K, weights.margin))
               for i, g in enumerate(poses))
     auto = sum(autoencoder_loss(images[i], outs[i].rgb) for i in (0, 1))

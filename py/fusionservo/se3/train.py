@@ -34,12 +34,13 @@ from ..data.demos import Demonstrations, load_demos
 from ..learn.run_folder import RunError, load_pt, save_atomic
 from .losses import bench_loss
 from .network import HEADS, PoseUNet, network_input
-from .objective import LossWeights, siamese_loss
+from .objective import WARP_DEPTHS, LossWeights, siamese_loss
 from .presets import PRESETS
 
 FORMAT_VERSION = 1
 META = "se3.json"
 DEFAULTS = {"demos": None, "out": None, "mode": "self", "preset": "cpu", "seed": 0, "bench_weight": 10.0, "head": "twist",
+            "warp_depth": "completed",
             "weights": asdict(LossWeights()), **PRESETS["cpu"]}
 RUNTIME = ("resume", "progress")
 
@@ -54,6 +55,8 @@ def resolve(config: Mapping) -> dict:
         raise ValueError(f"unknown preset {preset!r}; choose one of {tuple(PRESETS)}")
     cfg = {**DEFAULTS, **PRESETS[preset], **{k: v for k, v in config.items() if k not in RUNTIME}}
     cfg["weights"] = asdict(LossWeights(**{**asdict(LossWeights()), **dict(config.get("weights") or {})}))
+    if cfg["warp_depth"] not in WARP_DEPTHS:
+        raise ValueError(f"warp_depth must be one of {WARP_DEPTHS}, got {cfg['warp_depth']!r}")
     if cfg["head"] not in HEADS:
         raise ValueError(f"head must be one of {HEADS}, got {cfg['head']!r}")
     if cfg["mode"] not in ("self", "semi"):
@@ -179,7 +182,7 @@ def _fit(cfg: dict, run: Path, demos: Demonstrations, state: dict | None, progre
         steps = range(0, len(order), cfg["batch_size"])
         for a in tqdm(steps, desc=f"se3 epoch {epoch + 1}/{cfg['epochs']}", unit="batch", disable=not progress, leave=False):
             rgb, depth, mask = _batch(frames, pairs[order[a : a + cfg["batch_size"]]])
-            loss, parts = siamese_loss(model, rgb, depth, mask, Kt, weights)
+            loss, parts = siamese_loss(model, rgb, depth, mask, Kt, weights, cfg["warp_depth"])
             if ends is not None:
                 bench = bench_loss(ends[2], model(network_input(ends[0], ends[1])).xi, ends[3])
                 loss = loss + cfg["bench_weight"] * bench
