@@ -59,6 +59,7 @@ impl Texture {
 
     /// Bilinear sample at texel coordinates `(x, y)` (texel centres at integers), clamped to the
     /// texture's edge.
+    #[inline(always)] // into the rasterizer's pixel loop, compiled for its instruction set
     pub fn sample(&self, x: f64, y: f64) -> Vec4 {
         let x = min(max(x, 0.0), (self.width - 1) as f64);
         let y = min(max(y, 0.0), (self.height - 1) as f64);

@@ -3,12 +3,14 @@
 //!
 //! Each triangle, in camera coordinates `P0, P1, P2`, lies on the plane `nᵀX = d` with
 //! `n = (P1 − P0) × (P2 − P0)`. The point it shows at pixel `p = (u, v, 1)` is `X = Z·K⁻¹p`, so
-//! `1/Z = (K⁻ᵀn / d)ᵀ p` is affine in the pixel — the ray–plane intersection itself, evaluated
-//! per pixel, not an interpolation — and its barycentric coordinates are `Z·B⁻¹K⁻¹p` with
-//! `B = [P0 P1 P2]`, so texture coordinates are perspective-correct by construction. Triangles
-//! are clipped at `Z = near` before projection (Sutherland & Hodgman 1974), covered by the
-//! pixel-centre rule with a top-left tie break, and z-tested on 1/Z in f64. Shading runs once per pixel
-//! on the nearest triangle (a visibility buffer), so hidden surfaces cost no texture reads.
+//! `1/Z = (K⁻ᵀn / d)ᵀ p` is affine in the pixel: the plane through the projected vertices'
+//! `(u, v, 1/Z)` is the ray–plane intersection itself at every pixel, not an approximation, and so
+//! are those through `(u, v, s/Z)` and `(u, v, t/Z)` for texture coordinates `(s, t)`: they are
+//! perspective-correct by construction. Triangles are clipped at `Z = near` before projection
+//! (Sutherland & Hodgman 1974; the planes of a clipped one come from its camera-frame vertices),
+//! covered by the pixel-centre rule with a top-left tie break, and z-tested on 1/Z. Shading runs
+//! once per pixel on the nearest triangle (a visibility buffer), so hidden surfaces cost no
+//! texture reads.
 
 use fusionservo_core::se3::{check_rigid, inverse, rotation};
 use fusionservo_core::{Mat4, Vec3};
@@ -116,8 +118,41 @@ pub fn render_into(
         )));
     }
     check_pose(scene, w_t_c)?;
-    SCRATCH.with_borrow_mut(|scratch| draw(scene, camera, w_t_c, rgb, depth, mask, scratch));
+    SCRATCH.with_borrow_mut(|scratch| draw_for_cpu(scene, camera, w_t_c, rgb, depth, mask, scratch));
     Ok(())
+}
+
+/// [`draw`] compiled for the CPU it runs on: the x86-64-v3 instruction set (AVX2, BMI) where the
+/// CPU has it. The same pixels to the bit: the compiler never fuses a multiply and an add unasked.
+fn draw_for_cpu(
+    scene: &MeshScene,
+    camera: &Camera,
+    w_t_c: &Mat4,
+    rgb: &mut [u8],
+    depth: Option<&mut [f32]>,
+    mask: Option<&mut [u16]>,
+    scratch: &mut Scratch,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("bmi2") {
+        // SAFETY: the features `draw_v3` is compiled for were detected on this CPU.
+        return unsafe { draw_v3(scene, camera, w_t_c, rgb, depth, mask, scratch) };
+    }
+    draw(scene, camera, w_t_c, rgb, depth, mask, scratch)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,bmi1,bmi2,lzcnt,popcnt")]
+fn draw_v3(
+    scene: &MeshScene,
+    camera: &Camera,
+    w_t_c: &Mat4,
+    rgb: &mut [u8],
+    depth: Option<&mut [f32]>,
+    mask: Option<&mut [u16]>,
+    scratch: &mut Scratch,
+) {
+    draw(scene, camera, w_t_c, rgb, depth, mask, scratch)
 }
 
 /// Per-thread buffers a frame needs besides its outputs, kept from frame to frame: no
@@ -126,7 +161,8 @@ pub fn render_into(
 struct Scratch {
     nearest: Vec<u64>,
     points: Vec<Vec3>,
-    pixels: Vec<[f64; 2]>,
+    /// Each vertex's pixel and 1/Z (NaN before the near plane).
+    pixels: Vec<[f64; 3]>,
     slot: Vec<u32>,
     setups: Vec<Setup>,
 }
@@ -135,6 +171,7 @@ thread_local! {
     static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
 }
 
+#[inline(always)] // into `draw_v3`, compiled there for its instruction set
 fn draw(
     scene: &MeshScene,
     camera: &Camera,
@@ -161,7 +198,14 @@ fn draw(
         let (r, t) = (c_t_o.fixed_view::<3, 3>(0, 0), c_t_o.fixed_view::<3, 1>(0, 3));
         let start = points.len();
         points.extend(object.mesh.positions().iter().map(|p| r * p + t));
-        pixels.extend(points[start..].iter().map(|p| if p[2] >= scene.near() { camera.project(p) } else { [f64::NAN; 2] }));
+        pixels.extend(points[start..].iter().map(|p| {
+            if p[2] >= scene.near() {
+                let [u, v] = camera.project(p);
+                [u, v, 1.0 / p[2]]
+            } else {
+                [f64::NAN; 3]
+            }
+        }));
         first_vertex.push(points.len());
         first_triangle.push(first_triangle[first_triangle.len() - 1] + object.mesh.triangles().len() as u32);
     }
@@ -171,10 +215,11 @@ fn draw(
             let index = first_triangle[oi] + ti as u32;
             // Indexed by hand: `[T; 3]::map` here compiled to an out-of-line call per triangle.
             let [a, b, c] = [tri[0] as usize, tri[1] as usize, tri[2] as usize];
-            let corners = [pix[a], pix[b], pix[c]];
+            let (pa, pb, pc) = (pix[a], pix[b], pix[c]);
             let p = || [pts[a], pts[b], pts[c]];
-            if corners.iter().all(|c| !c[0].is_nan()) {
-                cover(camera, &corners, || inverse_depth_plane(camera, &p()), index, nearest);
+            if !(pa[0].is_nan() || pb[0].is_nan() || pc[0].is_nan()) {
+                let corners = [[pa[0], pa[1]], [pb[0], pb[1]], [pc[0], pc[1]]];
+                cover(camera, &corners, || screen_plane(&[pa, pb, pc]), index, nearest);
                 continue;
             }
             let mut clipped = [Vec3::zeros(); 4];
@@ -206,8 +251,8 @@ fn draw(
             if *s == 0 {
                 *s = setups.len() as u32;
                 let [a, b, c] = [tri[0] as usize, tri[1] as usize, tri[2] as usize];
-                let (v, t) = (&points[first_vertex[oi]..], object.mesh.texcoords());
-                setups.push(shading_setup(camera, &[v[a], v[b], v[c]], [t[a], t[b], t[c]], light));
+                let (v, t, pix) = (&points[first_vertex[oi]..], object.mesh.texcoords(), &pixels[first_vertex[oi]..]);
+                setups.push(shading_setup(camera, &[v[a], v[b], v[c]], [t[a], t[b], t[c]], [pix[a], pix[b], pix[c]], light));
             }
         }
     }
@@ -244,8 +289,23 @@ fn draw(
     }
 }
 
-/// `q` with `1/Z = q·(u, v, 1)` on the triangle's plane (module docs), or `None` for a
-/// degenerate triangle or one whose plane passes through the camera centre (seen edge-on).
+/// `q` with `1/Z = q·(u, v, 1)` through three projected vertices `(u, v, 1/Z)`: 1/Z is affine
+/// in the pixel on a plane (module docs), so the plane through the three is the triangle's; `None`
+/// for a triangle seen edge-on (its pixels' sine of angle below 1e-9).
+#[inline(always)]
+fn screen_plane(p: &[[f64; 3]; 3]) -> Option<[f64; 3]> {
+    let (e1, e2) = ([p[1][0] - p[0][0], p[1][1] - p[0][1], p[1][2] - p[0][2]], [p[2][0] - p[0][0], p[2][1] - p[0][1], p[2][2] - p[0][2]]);
+    let det = e1[0] * e2[1] - e2[0] * e1[1];
+    if det * det <= 1e-18 * (e1[0] * e1[0] + e1[1] * e1[1]) * (e2[0] * e2[0] + e2[1] * e2[1]) {
+        return None;
+    }
+    let (a, b) = ((e1[2] * e2[1] - e2[2] * e1[1]) / det, (e1[0] * e2[2] - e2[0] * e1[2]) / det);
+    Some([a, b, p[0][2] - a * p[0][0] - b * p[0][1]])
+}
+
+/// `q` with `1/Z = q·(u, v, 1)` on the triangle's plane (module docs), from its camera-frame
+/// vertices (a triangle clipped at the near plane), or `None` for a degenerate triangle or one
+/// whose plane passes through the camera centre (seen edge-on).
 #[inline(always)] // once per drawn triangle: an out-of-line call and its Option in memory cost ~10 %
 fn inverse_depth_plane(camera: &Camera, p: &[Vec3; 3]) -> Option<[f64; 3]> {
     let (e1, e2) = (p[1] - p[0], p[2] - p[0]);
@@ -260,12 +320,31 @@ fn inverse_depth_plane(camera: &Camera, p: &[Vec3; 3]) -> Option<[f64; 3]> {
     Some([q[0], q[1], q[2]])
 }
 
-/// The texture map, 1/Z plane and Lambert factor of a (non-degenerate) triangle: with
-/// `B = [P0 P1 P2]`, the barycentric coordinates of the point seen at pixel `p` are
-/// `λ = Z·B⁻¹K⁻¹p`, so its texture coordinate is `Z·(T·B⁻¹K⁻¹)p` with `T` the 2×3 matrix of the
-/// vertices' texture coordinates, and `Σλ = 1` gives `1/Z = (1ᵀB⁻¹K⁻¹)p`.
-fn shading_setup(camera: &Camera, p: &[Vec3; 3], t: [[f64; 2]; 3], light: Option<(Vec3, f64)>) -> Setup {
-    // Rows of B⁻¹ = (P1×P2, P2×P0, P0×P1) / det B; their sum is the normal (P1−P0)×(P2−P0).
+/// The texture map, 1/Z plane and Lambert factor of a (non-degenerate) triangle. In front of the
+/// near plane, from its pixels: `1/Z`, `s/Z` and `t/Z` are affine in the pixel (module docs), each
+/// the plane through its values at the three projected vertices. A triangle cut by the near plane
+/// has no pixels for every vertex: with `B = [P0 P1 P2]`, the barycentric coordinates of the point
+/// seen at pixel `p` are `λ = Z·B⁻¹K⁻¹p`, so its texture coordinate is `Z·(T·B⁻¹K⁻¹)p` with `T`
+/// the 2×3 matrix of the vertices' texture coordinates, and `Σλ = 1` gives `1/Z = (1ᵀB⁻¹K⁻¹)p`.
+#[inline(always)]
+fn shading_setup(camera: &Camera, p: &[Vec3; 3], t: [[f64; 2]; 3], pix: [[f64; 3]; 3], light: Option<(Vec3, f64)>) -> Setup {
+    let shade = light.map_or(1.0, |(l, ambient)| {
+        ambient + (1.0 - ambient) * (p[1] - p[0]).cross(&(p[2] - p[0])).normalize().dot(&l).abs()
+    });
+    if !(pix[0][0].is_nan() || pix[1][0].is_nan() || pix[2][0].is_nan()) {
+        // The planes through (u, v, value) of the three vertices, sharing one determinant.
+        let (du, dv) = ([pix[1][0] - pix[0][0], pix[2][0] - pix[0][0]], [pix[1][1] - pix[0][1], pix[2][1] - pix[0][1]]);
+        let det = du[0] * dv[1] - du[1] * dv[0];
+        let plane = |f: [f64; 3]| {
+            let (d1, d2) = (f[1] - f[0], f[2] - f[0]);
+            let (a, b) = ((d1 * dv[1] - d2 * dv[0]) / det, (du[0] * d2 - du[1] * d1) / det);
+            [a, b, f[0] - a * pix[0][0] - b * pix[0][1]]
+        };
+        let w = [pix[0][2], pix[1][2], pix[2][2]];
+        let g = [plane([t[0][0] * w[0], t[1][0] * w[1], t[2][0] * w[2]]), plane([t[0][1] * w[0], t[1][1] * w[1], t[2][1] * w[2]])];
+        return Setup { q: plane(w), g, shade: shade as f32 };
+    }
+    // Rows of B⁻¹ = (P1×P2, P2×P0, P0×P1) / det B.
     let rows = [p[1].cross(&p[2]), p[2].cross(&p[0]), p[0].cross(&p[1])];
     let det = p[0].dot(&rows[0]);
     let ki = camera.k_inv();
@@ -275,14 +354,13 @@ fn shading_setup(camera: &Camera, p: &[Vec3; 3], t: [[f64; 2]; 3], light: Option
         [row[0], row[1], row[2]]
     };
     let g = [map([t[0][0], t[1][0], t[2][0]]), map([t[0][1], t[1][1], t[2][1]])];
-    let normal = rows[0] + rows[1] + rows[2];
-    let shade = light.map_or(1.0, |(l, ambient)| ambient + (1.0 - ambient) * normal.normalize().dot(&l).abs());
     Setup { q: map([1.0; 3]), g, shade: shade as f32 }
 }
 
 /// Z-tests the pixels whose centres the convex `polygon` (a triangle, or one clipped at
 /// `Z = near` to 3 or 4 vertices) covers, marking each it wins with `index`. `plane` (the 1/Z
 /// plane, `None` when degenerate) is asked for only when some pixel centre is in the bounding box.
+#[inline(always)]
 fn cover<const N: usize>(
     camera: &Camera,
     polygon: &[[f64; 2]; N],
@@ -354,6 +432,7 @@ fn cover<const N: usize>(
 
 /// The part of triangle `p` with `Z ≥ near` (Sutherland–Hodgman against one plane): 0, 3 or 4
 /// vertices written to `out`, their count returned.
+#[inline(always)]
 fn clip_near(p: [Vec3; 3], near: f64, out: &mut [Vec3; 4]) -> usize {
     let mut count = 0;
     for i in 0..3 {
