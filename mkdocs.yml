@@ -48,6 +48,7 @@ nav:
       - Closed loop: guide/servo.md
       - RGB-D scenes: guide/rgbd.md
       - Demonstrations: guide/demos.md
+      - Trajectory learning: guide/trajectory.md
   - Reference:
       - Command line: reference/cli.md
       - Python API: reference/api.md

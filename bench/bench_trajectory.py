@@ -1,7 +1,7 @@
 """Benchmark: trajectory learning (fusionservo.trajectory.learn) vs "DTW to the first demonstration,
 then average" (dtw_average), same run, same data.
 
-    python bench/bench_trajectory.py [--frames 600] [--count 3] [--seed 0] [--demos /work/exp/demos/flip-box] [--plot DIR]
+    python bench/bench_trajectory.py [--frames 600] [--count 3] [--seed 0] [--demos DIR] [--plot DIR]
 
 Synthetic: ``count`` demonstrations of a known 6-D twist trajectory at 0.7–1.4× speed with a wobble,
 a 1–2-sample dwell and noise σ = (0.01 ×3, 0.02 ×3); prints the wall time of each method (the
@@ -82,7 +82,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=600)
     ap.add_argument("--count", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--demos", type=Path, default=Path("/work/exp/demos/flip-box"))
+    ap.add_argument("--demos", type=Path, default=None, help="a demonstrations folder (fusionservo demos) to learn its ground truth")
     ap.add_argument("--plot", type=Path, default=None, help="folder for the Fig. 5 plots")
     args = ap.parse_args()
     if args.plot:
@@ -95,7 +95,7 @@ def main() -> None:
               f"{r['time_ratio']:>7.0f}×{r['rms_em']:>9.4f}{r['rms_dtw_average']:>9.4f}{r['rms_true_alignment']:>11.4f}"
               f"{r['path_rms_em']:>9.4f}{r['path_rms_dtw_average']:>9.4f}{r['alignment_error_max_samples']:>10.2f}")
     out = {"cores": os.cpu_count(), "synthetic": rows}
-    if (args.demos / "demos.json").exists():
+    if args.demos is not None:
         fb = flip_box(args.demos, args.plot)
         print(f"flip-box {fb['samples']} T={fb['T']}: learn {fb['learn_s']:.2f} s ({fb['em_iterations']} iterations), "
               f"RMS nominal vs aligned demonstration {np.round(fb['rms_nominal_vs_aligned_demo'], 4).tolist()}")
