@@ -10,7 +10,9 @@ issue's target: ≤ 10 s for 3 × 600 frames), their ratio, and the RMS error ag
 reference (the same model with the true alignment). Flip-box (when ``--demos`` exists): the
 ground-truth world-frame object poses ``wTo`` as twist coordinates ``vee(log wTo)`` (principal
 branch, |ω| ≤ π: they jump by ≈2π in ω where the box turns through π, which the smoother cannot follow); prints the
-learning time and each demonstration's RMS against the nominal at its aligned hidden indices.
+learning time and each demonstration's RMS against the nominal at its aligned hidden indices;
+then the same poses by ``learn_poses`` (the chart about a reference trajectory): RMS of
+``vee(log(g_nom(τ_j)⁻¹·g_j))`` and position (m) / rotation angle (rad) RMS per demonstration.
 """
 
 from __future__ import annotations
@@ -74,7 +76,22 @@ def flip_box(root: Path, plot: Path | None) -> dict:
             "em_iterations": len(result.log_likelihood), "rms_nominal_vs_aligned_demo": per_demo,
             "largest_step_in_omega_rad": float(max(np.abs(np.diff(y[:, 3:], axis=0)).max() for y in xis)),
             "observation_noise_std": np.sqrt(result.observation_noise).tolist(),
-            "rms_dtw_average_vs_demo0": rms(base, xis[0])}
+            "rms_dtw_average_vs_demo0": rms(base, xis[0]), "chart": chart(demos)}
+
+
+def chart(demos) -> dict:
+    poses = [np.asarray(d.object_poses[:, 0]) for d in demos.demos]
+    t0 = time.perf_counter()
+    result = tr.learn_poses(poses)
+    t_learn = time.perf_counter() - t0
+    per = []
+    for tau, p in zip(result.alignment, poses):
+        nominal = result.poses[tau]
+        angle = np.linalg.norm(g.so3_log(np.swapaxes(nominal[:, :3, :3], 1, 2) @ p[:, :3, :3]), axis=1)
+        per.append({"rms_twist": rms(g.se3_log(np.linalg.inv(nominal) @ p), 0.0),
+                    "rms_position_m": float(np.sqrt(np.mean(np.sum((nominal[:, :3, 3] - p[:, :3, 3]) ** 2, 1)))),
+                    "rms_rotation_rad": float(np.sqrt(np.mean(angle**2))), "max_rotation_rad": float(angle.max())})
+    return {"learn_s": t_learn, "rounds": result.rounds, "em_iterations": len(result.fit.log_likelihood), "per_demo": per}
 
 
 def main() -> None:
@@ -99,6 +116,10 @@ def main() -> None:
         fb = flip_box(args.demos, args.plot)
         print(f"flip-box {fb['samples']} T={fb['T']}: learn {fb['learn_s']:.2f} s ({fb['em_iterations']} iterations), "
               f"RMS nominal vs aligned demonstration {np.round(fb['rms_nominal_vs_aligned_demo'], 4).tolist()}")
+        c = fb["chart"]
+        print(f"  learn_poses (chart about a reference): {c['learn_s']:.2f} s, {c['rounds']} rounds; per demonstration "
+              "RMS twist / position (m) / rotation (rad): "
+              + ", ".join(f"{d['rms_twist']:.4f} / {d['rms_position_m']:.4f} / {d['rms_rotation_rad']:.4f}" for d in c["per_demo"]))
         out["flip_box"] = fb
     print(json.dumps(out))
 

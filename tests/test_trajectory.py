@@ -253,3 +253,32 @@ def test_plot_writes_a_png(tmp_path):
     data = syn.warped_demonstrations(np.random.default_rng(9), 3, 40, NOISE)
     path = tr.plot_learned(data.demos, tr.learn(data.demos, iterations=3), tmp_path / "fig5.png", "synthetic")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _rolling_pose(s: np.ndarray) -> np.ndarray:
+    """A box rolled through 2π about x while it moves 0.2 m along x and lifts 0.1 m (s ∈ [0, 1])."""
+    pose = np.zeros(s.shape + (6,))
+    pose[..., 0], pose[..., 2], pose[..., 3] = 0.2 * s, 0.1 * np.sin(np.pi * s), 2 * np.pi * s
+    return g.pose_to_matrix(pose)
+
+
+def test_learn_poses_recovers_a_full_turn():
+    rng = np.random.default_rng(3)
+    data = syn.warped_demonstrations(rng, 3, 80, [0.0] * 6, dwell=(1, 2))
+    noise = [g.se3_exp(rng.normal(0, [0.002] * 3 + [0.01] * 3, (len(s), 6))) for s in data.true_times]
+    demos = [_rolling_pose(s) @ e for s, e in zip(data.true_times, noise)]
+    result = tr.learn_poses(demos)
+    assert result.poses.shape == (tr.hidden_length(demos), 4, 4)
+    for tau, s in zip(result.alignment, data.true_times):
+        truth = _rolling_pose(s)
+        angle = np.linalg.norm(g.so3_log(np.swapaxes(result.poses[tau][:, :3, :3], 1, 2) @ truth[:, :3, :3]), axis=1)
+        assert np.sqrt(np.mean(angle**2)) < 0.03
+        assert np.sqrt(np.mean(np.sum((result.poses[tau][:, :3, 3] - truth[:, :3, 3]) ** 2, 1))) < 0.006
+
+
+@pytest.mark.parametrize("demos, message", [
+    (np.zeros((5, 4, 4)), "list of N×4×4"), ([np.zeros((5, 4, 3))], "must be N×4×4"),
+    ([np.tile(2 * np.eye(4), (5, 1, 1))], "rigid transforms"), ([], "at least 1")])
+def test_learn_poses_refuses_bad_input(demos, message):
+    with pytest.raises(ValueError, match=message):
+        tr.learn_poses(demos)
