@@ -6,9 +6,12 @@
 pub mod aggregate;
 pub mod collision;
 pub mod controller;
+pub mod env;
 pub mod episode;
+pub mod loop_step;
 pub mod mcap_log;
 pub mod robot;
 pub mod scene_view;
 pub mod servo_loop;
+pub mod tracking;
 pub mod ur5;

@@ -2,12 +2,12 @@
 //! check and saturate it, move the robot, measure, repeat — deterministic for the same inputs.
 
 use crate::controller::{Controller, Observation};
-use crate::episode::{metrics, pixel_mse, EpisodeMetrics, StepRecord, StepSink, StopReason};
+use crate::episode::{metrics, EpisodeMetrics, StepRecord, StepSink, StopReason};
+use crate::loop_step::{Goal, LoopState, StepOutcome};
 use crate::mcap_log::{EpisodeMeta, McapEpisodeWriter};
-use crate::robot::{Robot, RobotStop};
-use fusionservo_core::saturation::{saturate, DEFAULT_V_MAX, DEFAULT_W_MAX};
-use fusionservo_core::se3::{inverse, rotation, translation};
-use fusionservo_core::{so3, Mat4, Vec6};
+use crate::robot::Robot;
+use fusionservo_core::saturation::{DEFAULT_V_MAX, DEFAULT_W_MAX};
+use fusionservo_core::Mat4;
 use crate::scene_view::SceneView;
 use std::path::{Path, PathBuf};
 
@@ -92,12 +92,8 @@ pub struct Episode {
     pub initial_image: Vec<u8>,
 }
 
-fn pose_errors(w_t_c: &Mat4, desired: &Mat4) -> (f64, f64) {
-    let d = inverse(w_t_c) * desired;
-    (translation(&d).norm(), so3::angle(&rotation(&d)))
-}
-
-/// Runs one episode: `robot` starts where it is and servos towards `desired_pose`.
+/// Runs one episode: `robot` starts where it is and servos towards `desired_pose`, one
+/// [`LoopState::advance`] per step with the controller's command.
 pub fn run_episode(
     scene: &dyn SceneView,
     robot: &mut dyn Robot,
@@ -108,33 +104,13 @@ pub fn run_episode(
 ) -> Result<Episode, String> {
     config.validate()?;
     let (w, h) = (scene.width(), scene.height());
-    let mut desired_image = vec![0u8; scene.view_len()];
-    scene.render(desired_pose, &mut desired_image).map_err(|e| format!("desired pose: {e}"))?;
-    let mut image = vec![0u8; scene.view_len()];
-    let mut depth = vec![0f32; w * h];
-    let has_depth = scene.render_depth(&robot.camera_pose(), &mut image, &mut depth).map_err(|e| format!("start pose: {e}"))?;
-    let initial_image = image.clone();
-
-    let record = |step: usize, pose: Mat4, commanded: Vec6, applied: Vec6, image: &[u8], q: Option<[f64; 6]>, qd| {
-        let (te, re) = pose_errors(&pose, desired_pose);
-        StepRecord {
-            step,
-            time: step as f64 * config.dt,
-            camera_pose: pose,
-            commanded_twist: commanded,
-            applied_twist: applied,
-            translation_error: te,
-            rotation_error: re,
-            pixel_mse: pixel_mse(&desired_image, image),
-            joints: q,
-            joint_velocities: qd,
-        }
-    };
-    let mut records = vec![record(0, robot.camera_pose(), Vec6::zeros(), Vec6::zeros(), &image, robot.joints(), None)];
+    let goal = Goal::render(scene, desired_pose)?;
+    let (mut state, first) = LoopState::start(scene, robot, &goal, config)?;
+    let initial_image = state.image().to_vec();
     if let Some(s) = sink.as_deref_mut() {
-        s.record(&records[0], &image, has_depth.then_some(&depth[..]), w, h)?;
+        s.record(&first, state.image(), state.depth(), w, h)?;
     }
-    let initial_error = records[0].translation_error.max(1e-9);
+    let mut records = vec![first];
     let (mut stop, mut detail) = (StopReason::MaxSteps, String::new());
     for step in 1..=config.max_steps {
         let pose = robot.camera_pose();
@@ -142,8 +118,8 @@ pub fn run_episode(
             step,
             camera_pose: &pose,
             desired_pose,
-            image: &image,
-            desired_image: &desired_image,
+            image: state.image(),
+            desired_image: &goal.image,
             width: w,
             height: h,
             k: scene.k(),
@@ -155,43 +131,21 @@ pub fn run_episode(
                 break;
             }
         };
-        if commanded.iter().any(|x| !x.is_finite() || x.abs() > config.max_command) {
-            (stop, detail) = (
-                StopReason::InvalidCommand,
-                format!("command {:?} is not finite or exceeds ±{}", commanded.as_slice(), config.max_command),
-            );
-            break;
-        }
-        let applied = saturate(&commanded, config.v_max, config.w_max).map_err(|e| e.to_string())?;
-        let qd = match robot.step(&applied, config.dt) {
-            Ok(qd) => qd,
-            Err(e) => {
-                (stop, detail) = match e {
-                    RobotStop::JointLimit(m) => (StopReason::JointLimit, m),
-                    RobotStop::Collision(m) => (StopReason::Collision, m),
-                    RobotStop::Singularity(m) => (StopReason::Singularity, m),
-                };
+        match state.advance(scene, robot, &goal, config, &commanded)? {
+            StepOutcome::Stopped { reason, detail: d } => {
+                (stop, detail) = (reason, d);
                 break;
             }
-        };
-        if let Err(e) = scene.render_depth(&robot.camera_pose(), &mut image, &mut depth) {
-            (stop, detail) = (StopReason::LostView, e.to_string());
-            break;
-        }
-        let r = record(step, robot.camera_pose(), commanded, applied, &image, robot.joints(), qd);
-        if let Some(s) = sink.as_deref_mut() {
-            s.record(&r, &image, has_depth.then_some(&depth[..]), w, h)?;
-        }
-        let converged = applied.norm() < config.converge_twist && r.pixel_mse < config.converge_pixel_mse;
-        let diverged = config.diverge_factor.is_some_and(|f| r.translation_error > f * initial_error);
-        records.push(r);
-        if converged {
-            stop = StopReason::Converged;
-            break;
-        }
-        if diverged {
-            stop = StopReason::Diverged;
-            break;
+            StepOutcome::Moved { record, stop: end } => {
+                if let Some(s) = sink.as_deref_mut() {
+                    s.record(&record, state.image(), state.depth(), w, h)?;
+                }
+                records.push(record);
+                if let Some(end) = end {
+                    stop = end;
+                    break;
+                }
+            }
         }
     }
     let metrics = metrics(&records, stop);
@@ -201,8 +155,8 @@ pub fn run_episode(
         stop_reason: stop,
         stop_detail: detail,
         metrics,
-        desired_image,
-        final_image: image,
+        desired_image: goal.image,
+        final_image: state.into_image(),
         initial_image,
     })
 }
@@ -248,7 +202,7 @@ mod tests {
     use crate::controller::{PoseController, PoseLaw};
     use crate::robot::{FreeCamera, Ur5Arm, Ur5Config};
     use fusionservo_core::se3::pose_to_matrix;
-    use fusionservo_core::{Mat3, Vec3};
+    use fusionservo_core::{Mat3, Vec3, Vec6};
 
     fn scene() -> (PlanarScene, Mat4) {
         let (w, h) = (48usize, 40usize);
