@@ -6,6 +6,7 @@
 mod batch;
 mod convert;
 mod geometry;
+mod imitation;
 mod render;
 mod scene;
 mod sim;
@@ -20,5 +21,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     vision::register(m)?;
     render::register(m)?;
     sim::register(m)?;
+    imitation::register(m)?;
     Ok(())
 }
