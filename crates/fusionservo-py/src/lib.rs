@@ -5,6 +5,7 @@
 
 mod batch;
 mod convert;
+mod env;
 mod geometry;
 mod imitation;
 mod render;
@@ -22,5 +23,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     render::register(m)?;
     sim::register(m)?;
     imitation::register(m)?;
+    env::register(m)?;
     Ok(())
 }

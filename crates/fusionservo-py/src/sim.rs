@@ -64,15 +64,15 @@ const SETTINGS: [&str; 10] = [
 ];
 
 /// Robot and loop settings shared by every episode of a call, checked once.
-struct Settings {
-    robot: RobotKind,
-    config: LoopConfig,
-    ur5: Ur5Config,
+pub struct Settings {
+    pub robot: RobotKind,
+    pub config: LoopConfig,
+    pub ur5: Ur5Config,
 }
 
 impl Settings {
     /// The settings dict (keys [`SETTINGS`]) with `fusionservo-sim`'s defaults for what it omits.
-    fn new(obj: &Bound<'_, PyAny>) -> PyResult<Self> {
+    pub fn new(obj: &Bound<'_, PyAny>) -> PyResult<Self> {
         let d = dict(obj, "settings", &SETTINGS)?;
         let number = |key: &str| item::<f64>(d, "settings", key, "a number");
         let defaults = LoopConfig::default();
@@ -181,7 +181,7 @@ fn aggregate_episodes<'py>(py: Python<'py>, metrics: &Bound<'py, PyAny>) -> PyRe
     Ok(d)
 }
 
-fn flat4(m: &Mat4) -> Vec<f64> {
+pub fn flat4(m: &Mat4) -> Vec<f64> {
     m.transpose().as_slice().to_vec()
 }
 

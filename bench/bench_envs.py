@@ -1,0 +1,66 @@
+"""Benchmark: steps/s of the vectorized servo environment (one Rust call steps every episode)
+against ``gymnasium.vector.SyncVectorEnv`` over single ``fusionservo/Servo-v0`` environments, in
+the same run, same scene, same random actions. Target: ≥ 5×.
+
+    python bench/bench_envs.py [--num-envs 16] [--size 64] [--robot ur5] [--steps 300] [--repeat 3]
+
+Both run next-step autoreset with the step budget of 200; the steps include the resets they
+trigger (IK on the UR5). ``OMP_NUM_THREADS`` does not matter: Rust's rayon pool uses every core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import gymnasium as gym
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(__file__))
+from _timing import best  # noqa: E402
+
+import fusionservo.envs  # noqa: E402, F401  (registers fusionservo/Servo-v0)
+from fusionservo.envs import ENV_ID, ServoVectorEnv  # noqa: E402
+from fusionservo.loop.servo import LoopSettings  # noqa: E402
+
+
+def rate(env, actions: np.ndarray, repeat: int) -> float:
+    """Environment steps per second (episodes × vector steps / wall time), best of ``repeat``."""
+    env.reset(seed=0)
+    for a in actions[:5]:  # warm-up
+        env.step(a)
+
+    def run():
+        for a in actions:
+            env.step(a)
+
+    return actions.shape[0] * actions.shape[1] / best(run, repeat)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--num-envs", type=int, default=16)
+    ap.add_argument("--size", type=int, default=64, help="image side, px (default 64)")
+    ap.add_argument("--robot", choices=["ur5", "free"], default="ur5")
+    ap.add_argument("--steps", type=int, default=300, help="vector steps per timing (default 300)")
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    kw = {"size": args.size, "settings": LoopSettings(robot=args.robot, max_steps=200)}
+    vec = ServoVectorEnv(args.num_envs, **kw)
+    sync = gym.vector.SyncVectorEnv([lambda: gym.make(ENV_ID, **kw) for _ in range(args.num_envs)])
+    rng = np.random.default_rng(0)
+    # Slow random twists (≤ 2 cm/s, ≤ 2°/s) keep the camera over the scene for the whole budget.
+    high = np.array([0.02] * 3 + [np.radians(2)] * 3)
+    actions = rng.uniform(-high, high, (args.steps, args.num_envs, 6))
+    r_vec = rate(vec, actions, args.repeat)
+    r_sync = rate(sync, actions, args.repeat)
+    print(json.dumps({"num_envs": args.num_envs, "size": args.size, "robot": args.robot, "cores": os.cpu_count(),
+                      "vector_steps_per_s": round(r_vec), "sync_vector_env_steps_per_s": round(r_sync),
+                      "ratio": round(r_vec / r_sync, 2), "target_ratio": 5}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
