@@ -254,10 +254,11 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--out", required=True, help="report folder")
     sv.set_defaults(func=_servo)
 
-    from . import hand_eye, learning, se3
+    from . import hand_eye, imitate, learning, se3
 
     learning.register(sub)
     se3.register(sub)
+    imitate.register(sub)
     hand_eye.register(sub)
     return ap
 

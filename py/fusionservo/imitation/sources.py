@@ -1,0 +1,25 @@
+"""The demonstrations' object trajectories in the world frame: ground truth or the se(3) network's."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from ..data.demos import Demonstrations
+
+
+def ground_truth(demos: Demonstrations) -> list[np.ndarray]:
+    """Per demonstration, ``N_k×4×4`` the manipulated object's true ``wTo`` (object 0)."""
+    return [np.asarray(d.object_poses[:, 0], dtype=np.float64) for d in demos.demos]
+
+
+def network_estimates(demos: Demonstrations, run: str | os.PathLike) -> list[np.ndarray]:
+    """Per demonstration, ``N_k×4×4`` the se(3) network's ``ĝ_wo = g_wc·exp(ξ̂^c)`` from each frame
+    (``g_wc = g_wr·g_rc``, seed 002 eq. 10), open loop: no ground truth enters."""
+    from .. import geometry as g
+    from ..se3.train import load_se3_run, predict, resized_frames
+
+    meta, model = load_se3_run(run)
+    frames, _ = resized_frames(demos, tuple(meta["config"]["input_size"]))
+    return [f["g_wc"] @ g.se3_exp(predict(model, f)) for f in frames]
