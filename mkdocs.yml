@@ -49,6 +49,8 @@ nav:
       - RGB-D scenes: guide/rgbd.md
       - Demonstrations: guide/demos.md
       - Trajectory learning: guide/trajectory.md
+      - Hand-eye calibration: guide/hand-eye.md
+      - Gymnasium environments: guide/envs.md
   - Reference:
       - Command line: reference/cli.md
       - Python API: reference/api.md
