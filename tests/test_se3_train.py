@@ -79,3 +79,16 @@ def test_the_cli_trains_and_evaluates(demos, tmp_path, capsys):
     assert printed["task"] == "flip-box" and printed["total_motion"]["rotation_rad"] > 6
     assert main(["se3", "evaluate", "--run", str(tmp_path / "none")]) == 2
     assert "is not an se3 run" in capsys.readouterr().err
+
+
+def test_pairs_up_to_max_gap_skip_frames_without_the_object():
+    from fusionservo.se3.train import _pairs, resolve
+
+    mask = np.ones((5, 2, 2), bool)
+    mask[2] = False  # frame 2 does not show the object
+    frames = [{"mask": mask, "depth": np.ones((5, 2, 2))}]
+    rows = {tuple(r) for r in _pairs(frames, 2)}
+    assert rows == {(0, 0, 1), (0, 3, 4), (0, 1, 3)}
+    assert {tuple(r) for r in _pairs(frames)} == {(0, 0, 1), (0, 3, 4)}
+    with pytest.raises(ValueError, match="max_gap"):
+        resolve({"demos": "d", "out": "o", "max_gap": 0})

@@ -10,7 +10,8 @@ def _train(args: argparse.Namespace) -> int:
     from ..se3.train import train_se3
 
     config = {"demos": args.demos, "out": args.out, "mode": args.mode, "preset": args.preset, "seed": args.seed,
-              "head": args.head, "warp_depth": args.warp_depth, "resume": args.resume, "progress": not args.quiet}
+              "head": args.head, "warp_depth": args.warp_depth,
+              "max_gap": args.max_gap, "resume": args.resume, "progress": not args.quiet}
     for key in ("epochs", "lr", "batch_size"):
         if getattr(args, key) is not None:
             config[key] = getattr(args, key)
@@ -43,6 +44,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="twist: the last layer outputs ξ (the seed's, default); pose: it outputs t and ω, mapped to ξ")
     tr.add_argument("--warp-depth", choices=["completed", "sensor"], default="completed",
                     help="depth back-projected in the warp: the network's completed one (the seed's, default) or the sensor's")
+    tr.add_argument("--max-gap", type=int, default=1,
+                    help="pairs (t, t+k) for k up to this many frames (default 1: the seed's consecutive frames)")
     tr.add_argument("--epochs", type=int, help="epochs (default: the preset's)")
     tr.add_argument("--lr", type=float, help="Adam learning rate (default: the preset's)")
     tr.add_argument("--batch-size", type=int, help="pairs per step (default: the preset's)")

@@ -1,7 +1,8 @@
 """Training seed 002's pose network on a demonstrations folder (issue 14 item 3):
 ``fusionservo se3 train --demos DIR --mode self|semi --preset cpu --out RUN``.
 
-Every consecutive pair ``(t, t+1)`` of every demonstration is a training sample (the seed trains
+Every consecutive pair ``(t, t+1)`` of every demonstration is a training sample (``max_gap = k``
+adds the pairs ``(t, t+2) … (t, t+k)``: larger motions between the two frames; the seed trains
 and tests on the same frames: self-supervision needs no held-out labels). The frames are resized
 to the preset's input size (area for RGB, nearest for depth and mask, ``K`` scaled about the
 pixel corner). ``mode="self"`` uses the losses of :mod:`.objective` only; ``mode="semi"`` adds
@@ -40,7 +41,7 @@ from .presets import PRESETS
 FORMAT_VERSION = 1
 META = "se3.json"
 DEFAULTS = {"demos": None, "out": None, "mode": "self", "preset": "cpu", "seed": 0, "bench_weight": 10.0, "head": "twist",
-            "warp_depth": "completed",
+            "warp_depth": "completed", "max_gap": 1,
             "weights": asdict(LossWeights()), **PRESETS["cpu"]}
 RUNTIME = ("resume", "progress")
 
@@ -69,6 +70,8 @@ def resolve(config: Mapping) -> dict:
         raise ValueError(f"input_size {h}×{w} must be divisible by 2^levels = {2 ** cfg['levels']}")
     if not (cfg["epochs"] >= 1 and cfg["batch_size"] >= 1 and cfg["lr"] > 0):
         raise ValueError("epochs and batch_size must be ≥ 1 and lr > 0")
+    if isinstance(cfg["max_gap"], bool) or not isinstance(cfg["max_gap"], int) or cfg["max_gap"] < 1:
+        raise ValueError(f"max_gap (frames between a pair's two frames, at most) must be an integer ≥ 1, got {cfg['max_gap']!r}")
     return cfg
 
 
@@ -93,19 +96,20 @@ def resized_frames(demos: Demonstrations, size: tuple[int, int]) -> tuple[list[d
     return out, K
 
 
-def _pairs(frames: list[dict]) -> np.ndarray:
-    """``(demo, t)`` of every consecutive pair whose two masks both have depth."""
+def _pairs(frames: list[dict], max_gap: int = 1) -> np.ndarray:
+    """``(demo, t, t')`` of every pair ``t < t' ≤ t + max_gap`` whose two masks both have depth
+    (``max_gap = 1``: the seed's consecutive frames)."""
     rows = []
     for k, f in enumerate(frames):
         ok = (f["mask"] & np.isfinite(f["depth"])).any((1, 2))
-        rows += [(k, t) for t in range(len(ok) - 1) if ok[t] and ok[t + 1]]
+        rows += [(k, t, t + gap) for gap in range(1, max_gap + 1) for t in range(len(ok) - gap) if ok[t] and ok[t + gap]]
     if not rows:
-        raise ValueError("no consecutive pair of frames shows the object with depth: nothing to train on")
+        raise ValueError("no pair of frames shows the object with depth in both: nothing to train on")
     return np.array(rows)
 
 
 def _batch(frames: list[dict], rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    pick = lambda key: torch.tensor(np.stack([frames[k][key][t : t + 2] for k, t in rows]))  # noqa: E731
+    pick = lambda key: torch.tensor(np.stack([frames[k][key][[t, t1]] for k, t, t1 in rows]))  # noqa: E731
     return pick("rgb"), pick("depth"), pick("mask")
 
 
@@ -161,7 +165,7 @@ def _fit(cfg: dict, run: Path, demos: Demonstrations, state: dict | None, progre
 
     torch.manual_seed(cfg["seed"])
     frames, K = resized_frames(demos, tuple(cfg["input_size"]))
-    pairs = _pairs(frames)
+    pairs = _pairs(frames, cfg["max_gap"])
     model = build_model(cfg)
     opt = torch.optim.Adam(model.parameters(), cfg["lr"])
     weights = LossWeights(**cfg["weights"])
