@@ -65,6 +65,14 @@ METRICS = {"stop_reason": "converged", "steps": 10, "final_translation_error_m":
            "total_variation": [0.1] * 6, "success": True, "strict_success": True}
 
 
+def _planar():
+    return _core.Scene(IMAGE, K, REF, np.array([0.0, 0.0, 1.0]), 0.0, np.zeros(3, np.uint8))
+
+
+#: Two flange poses the UR5 reaches (its forward kinematics at two nearby joint vectors).
+REACH = _core.ur5_forward(np.array([[0.0, -1.2, 1.5, -1.8, -1.57, 0.0], [0.01, -1.2, 1.5, -1.8, -1.57, 0.0]])).reshape(2, 16)
+
+
 def _policy(current, desired):
     return np.zeros(6)
 
@@ -185,6 +193,15 @@ CASES = {
                      lambda f: f(_mesh_scene(), K.astype(np.float32), W, H, LOOK_AT_QUAD.reshape(1, 16)),
                      lambda f: f(_mesh_scene(), np.eye(3) * 0, W, H, LOOK_AT_QUAD.reshape(1, 16)),
                      lambda f: f(_mesh_scene(), K, W, H, np.full((1, 16), np.nan))]),
+    "EnvBatch": (lambda f: f(_planar(), FREE, REF, 2),
+                 [lambda f: f(SCENE, FREE, REF, 2), lambda f: f(_planar(), FREE, REF[:3].copy(), 2),
+                  lambda f: f(_planar(), FREE, REF, -1), lambda f: f(_planar(), FREE, REF, 2, reward="fun"),
+                  lambda f: f(_planar(), {**FREE, "robot": "arm"}, REF, 2), lambda f: f(_planar(), FREE, REF.astype(np.float32), 2)]),
+    "ur5_track": (lambda f: f(REACH, {}),
+                  [lambda f: f(REACH[:, :15].copy(), {}), lambda f: f(REACH.astype(np.float32), {}),
+                   lambda f: f(np.full((1, 16), np.nan), {}), lambda f: f(REACH, {"speed": 1.0}),
+                   lambda f: f(REACH, {"dt": -0.1}), lambda f: f(REACH, {"iterations": -1}),
+                   lambda f: f(REACH, {"hand_eye": [1.0] * 15}), lambda f: f(REACH, "settings")]),
     "Scene": (lambda f: f(IMAGE, K, REF, np.array([0.0, 0.0, 1.0]), 0.0, np.zeros(3, np.uint8)),
               [lambda f: f(IMAGE[..., :1].copy(), K, REF, np.array([0.0, 0.0, 1.0]), 0.0, np.zeros(3, np.uint8)),
                lambda f: f(IMAGE, K.astype(np.float32), REF, np.array([0.0, 0.0, 1.0]), 0.0, np.zeros(3, np.uint8)),

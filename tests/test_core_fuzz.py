@@ -617,6 +617,53 @@ def test_run_policy_episode(data, settings_, reply):
         check_episode(out)
 
 
+stepped: list[bool] = []  # which draws got as far as a step of the batch (checked below)
+
+
+@SLOW
+@given(data=st.data(), settings_=SETTINGS, n=mostly(st.integers(1, 3), INTS),
+       reward=mostly(st.sampled_from(["pose", "pixel"]), st.text(max_size=5)))
+def test_env_batch(data, settings_, n, reward):
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    fuzzed = data.draw(st.sampled_from(["none", "desired", "starts", "actions", "active"]))  # one input at a time
+    regime = data.draw(st.sampled_from(REGIMES))
+
+    def arg(name: str, a: np.ndarray, scale: float) -> np.ndarray:
+        return data.draw(mutated(perturbed(rng, a, regime, data.draw(st.sampled_from([scale, 1.0]))))) if name == fuzzed else a
+
+    env = attempt(lambda: _core.EnvBatch(_core.Scene(*scene_args(PARTS)), settings_, arg("desired", REF, 1e-2), n, reward))
+    if env is None:
+        return
+    attempt(lambda: env.reset(list(range(env.n)), arg("starts", np.tile(REF, (env.n, 1, 1)), 1e-2)))
+    actions = arg("actions", np.zeros((env.n, 6)), 0.05)
+    active = data.draw(mutated(np.ones(env.n, bool))) if fuzzed == "active" else np.ones(env.n, bool)
+    out = attempt(lambda: env.step(actions, active))
+    stepped.append(out is not None)
+    if out is not None:
+        assert out["reward"].shape == out["terminated"].shape == out["truncated"].shape == (env.n,)
+        assert np.isfinite(out["reward"]).all()
+
+
+tracked: list[bool] = []  # which draws tracked at least one pose (checked below)
+
+
+@SLOW
+@given(data=st.data(), settings_=st.dictionaries(
+    st.sampled_from(["dt", "damping", "iterations", "position_tolerance", "rotation_tolerance", "margin", "joint_speed_max"]),
+    mostly(st.floats(0.001, 1.0), st.one_of(FLOATS, INTS, st.text(max_size=3))), max_size=2))
+def test_ur5_track(data, settings_):
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    q = np.array([[0.0, -1.2, 1.5, -1.8, -1.57, 0.0]]) + np.linspace(0, 0.05, data.draw(st.integers(0, 4)))[:, None]
+    reach = _core.ur5_forward(q).reshape(-1, 16)
+    targets = data.draw(mutated(perturbed(rng, reach, data.draw(st.sampled_from(REGIMES)), data.draw(st.sampled_from([0.0, 1e-3, 1.0])))))
+    out = attempt(lambda: _core.ur5_track(targets, settings_))
+    tracked.append(out is not None and len(out["joints"]) > 0)
+    if out is not None:
+        joints = np.asarray(out["joints"])
+        assert joints.ndim == 2 and joints.shape[1] == 6 and len(joints) <= len(targets) and np.isfinite(joints).all()
+        assert out["stop"] is None or (isinstance(out["stop"], str) and out["stop"])
+
+
 @FUZZ
 @given(name=st.text(max_size=20))
 def test_log_file_stem_and_constants(name):
@@ -630,10 +677,17 @@ def test_mesh_fuzzing_reached_the_renderer():
     assert sum(rendered) >= 5, f"{sum(rendered)} of {len(rendered)} draws rendered"
 
 
+def test_env_and_tracking_fuzzing_reached_the_loop():
+    # Runs after the fuzz tests above (file order): draws that all fail validation test nothing.
+    assert sum(stepped) >= 3, f"{sum(stepped)} of {len(stepped)} draws stepped"
+    assert sum(tracked) >= 3, f"{sum(tracked)} of {len(tracked)} draws tracked"
+
+
 def test_every_public_core_function_is_fuzzed():
     fuzzed = set(ROWWISE) | {"saturate", "ibvs_velocity", "surf_keypoints", "hessian_response", "point_map",
                              "default_kernel_side", "surf_maps", "dominant_color", "Scene", "render_views",
                              "aggregate_episodes", "run_oracle_episodes", "run_policy_episode", "log_file_stem",
-                             "loop_defaults", "oracle_names", "Mesh", "MeshScene", "MeshView", "render_mesh"}
+                             "loop_defaults", "oracle_names", "Mesh", "MeshScene", "MeshView", "render_mesh", "EnvBatch",
+                             "ur5_track"}
     assert {n for n in dir(_core) if not n.startswith("_")} == fuzzed
     assert set(g.__all__) - {"DEFAULT_V_MAX", "DEFAULT_W_MAX", "TWIST_CHANNELS"} == set(GEOMETRY) | {"saturate", "ibvs_velocity"}

@@ -70,6 +70,10 @@ def killed(args: list[str], lock: Path, after: float, sig: int) -> bool:
     except subprocess.TimeoutExpired:
         p.send_signal(sig)
         _, err = p.communicate(timeout=120)
+        if p.returncode == 0 and not err:
+            # The signal met a process already done (exited, or past main()'s handler: CPython then
+            # drops a SIGTERM its C handler had caught); its output is whole, which the caller checks.
+            return False
         # SIGTERM: 143 is our clean stop; -15 means it landed after main() had returned and put the
         # default handler back (the work was done), which the rerun check covers as well.
         assert p.returncode in ((-signal.SIGKILL,) if sig == signal.SIGKILL else (143, -signal.SIGTERM)), err
