@@ -97,3 +97,9 @@ def test_cli_writes_the_summary_and_refuses_to_overwrite(demos, tmp_path, capsys
     capsys.readouterr()
     assert main(["imitate", "--demos", str(demos), "--out", str(out)]) != 0
     assert "--overwrite" in capsys.readouterr().err
+    other = tmp_path / "mine"
+    other.mkdir()
+    (other / "notes.txt").write_text("the user's")
+    assert main(["imitate", "--demos", str(demos), "--out", str(other), "--overwrite"]) == 2
+    assert "files that are not a fusionservo imitation" in capsys.readouterr().err
+    assert (other / "notes.txt").read_text() == "the user's"

@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .._folders import check_out_path, clear_leftovers, output_lock
-from .._io import read_json, staged_folder, write_json_atomic
+from .._folders import check_replaceable, clear_leftovers, output_lock
+from .._io import staged_folder, write_json_atomic
 from ..data.demos import load_demos
 from ..trajectory import learn_poses
 from .errors import pose_errors, rms_errors
@@ -41,13 +41,7 @@ COMMAND = "imitate"
 
 def _check_out(out: Path, overwrite: bool) -> None:
     """Refuses a folder that holds anything but an earlier imitation (that one only with ``overwrite``)."""
-    out = check_out_path(out)
-    if not out.exists() or not any(out.iterdir()):
-        return
-    previous = read_json(out / SUMMARY, "") if (out / SUMMARY).is_file() else {}
-    if previous.get("command") != COMMAND:
-        raise ValueError(f"--out {out} holds files that are not an imitation; choose a new or empty folder")
-    if not overwrite:
+    if check_replaceable(out, "imitation", overwrite) and not overwrite:
         raise ValueError(f"--out {out} already holds an imitation; pass --overwrite to replace it")
 
 
