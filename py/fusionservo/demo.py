@@ -16,7 +16,12 @@
    online displacement takes λ = 0.25 about 560 steps of 0.04 s to 1 mm / 0.1°);
 8. ``REPORT/episode.gif``: the coarse-to-fine episode from the first held-out start, desired |
    current | difference (the picture on the README's first screen);
-9. ``REPORT/index.md`` with every table and figure.
+9. seed 002 on the flipping box (``REPORT/seed002/``): its three demonstrations at the pose
+   network's input size (64×144, 623 frames), the pose network trained self-supervised for the
+   budget's few epochs (far from the 30 of the ``cpu`` preset: it shows the pipeline, not the
+   accuracy) and evaluated against the ground truth, then the UR5 imitating the nominal object
+   trajectory learned from the ground-truth poses and from the network's estimates;
+10. ``REPORT/index.md`` with every table and figure.
 
 The default budget fits ≈ 15 minutes on a 2-core machine; ``quick=True`` shrinks every stage
 to seconds (for tests), and the numbers it prints are then meaningless beyond "it runs".
@@ -49,11 +54,19 @@ class DemoBudget:
     max_steps: int = 500
     #: Seed 000's online start is 0.198 m / 0.502 rad away: PBVS's exp(−λt) needs ≈ 560 steps to 1 mm / 0.1°.
     online_max_steps: int = 1000
+    #: Seed 002's demonstrations (H, W; frames over the three, None: the seed's 623; their rate) and pose network keys.
+    seed002_size: tuple = (64, 144)
+    seed002_frames: int | None = None
+    seed002_fps: float = 30.0
+    seed002_train: tuple = (("epochs", 4),)
 
 
 QUICK = DemoBudget(n_images=12, size=48, train=(("epochs", 1), ("train_pairs_per_epoch", 32), ("val_pairs", 16),
                                                ("eval_pairs", 32), ("input_size", 32), ("batch_size", 8), ("norm_pairs", 16)),
-                   dagger=(("starts", 2), ("steps", 6), ("every", 2), ("epochs", 1), ("pairs", 16)), episodes=2, max_steps=15, online_max_steps=20)
+                   dagger=(("starts", 2), ("steps", 6), ("every", 2), ("epochs", 1), ("pairs", 16)), episodes=2, max_steps=15, online_max_steps=20,
+                   seed002_size=(32, 64), seed002_frames=150, seed002_fps=5.0,  # 10 s per flip: joint speeds within limits
+                   seed002_train=(("epochs", 1), ("input_size", [32, 64]), ("width", 4), ("levels", 2), ("hidden", 16),
+                                  ("pairs_per_epoch", 12), ("batch_size", 6)))
 
 
 #: The laws of the label-law check, by loop controller name.
@@ -209,16 +222,68 @@ def run_demo(out: str | os.PathLike = "runs/demo", quick: bool = False, progress
         (first,) = _stage("episode picture", log, run_episodes, the_scene, controllers[-1], start_poses(the_scene, 1, 1000),
                           settings=settings)
         gif = episode_gif(the_scene, first, out / "episode.gif")
+        seed002 = _seed002(out / "seed002", budget, log, progress)
         summary = {"scene": scene, "budget": {k: (dict(v) if k in ("train", "dagger") else v)
                                               for k, v in budget.__dict__.items()},
                    "quick": quick, "training": "the servo preset (learn.config) with the budget's train keys overriding "
                                                "it, then one DAgger round with the budget's dagger keys",
                    "label_law": law, "dataset": str(ds.root), "offline": offline,
                    "servo": {k: v["aggregate"] for k, v in servo_runs.items()},
-                   "servo_budget": {k: v["budget"] for k, v in servo_runs.items()}, "picture": gif, "stages": log}
+                   "servo_budget": {k: v["budget"] for k, v in servo_runs.items()}, "picture": gif, "seed002": seed002,
+                   "stages": log}
         write_json_atomic(out / "summary.json", summary, default=float)
         _write_index(out, summary, servo_runs)
         return summary
+
+
+def _seed002(out: Path, budget: DemoBudget, log: list, progress: bool) -> dict:
+    """Seed 002 on the flipping box: demonstrations → pose network → its errors → imitation by the
+    UR5 of the nominal trajectory learned from the ground truth and from the network."""
+    from .data.demos import DemoSettings, generate_demos
+    from .imitation import imitate
+    from .se3.evaluate import evaluate_se3
+    from .se3.train import train_se3
+
+    demos = _stage("seed 002 demonstrations", log, generate_demos, out / "demos", "flip-box",
+                   DemoSettings(size=tuple(budget.seed002_size), fps=budget.seed002_fps,
+                                                                     frames=budget.seed002_frames), progress=progress)
+    run = _stage("seed 002 pose network", log, train_se3, {"demos": str(demos.root), "out": str(out / "se3"), "resume": True,
+                                                           "progress": progress, **dict(budget.seed002_train)})
+    metrics = _stage("seed 002 evaluate", log, evaluate_se3, run)
+    # The demo owns its report folder: a rerun replaces its imitations.
+    imitations = {source: _stage(f"seed 002 imitation ({source})", log, imitate, demos.root, out / f"imitation-{source}",
+                                 model=None if source == "truth" else run, overwrite=True)
+                  for source in ("truth", "network")}
+    return {"task": "flip-box", "frames": [d.info["frames"] for d in demos.demos], "size": list(budget.seed002_size),
+            "train": dict(budget.seed002_train), "pose": {k: metrics[k] for k in ("e_pos_m", "e_ori_rad", "aligned_e_pos_m",
+                                                                                   "aligned_e_ori_rad")},
+            "imitation": {k: {"stop": v["stop"], "tracked": v["tracked"], "steps": v["steps"], "errors": v["errors"],
+                              "final": v["final"]} for k, v in imitations.items()}}
+
+
+def _seed002_lines(s: dict) -> list[str]:
+    p = s["pose"]
+    rows = []
+    for source, m in s["imitation"].items():
+        vs = m["errors"]["vs_nominal"] or {"position_m": float("nan"), "rotation_rad": float("nan")}
+        demos = [d for d in m["errors"]["vs_demonstrations"] if d]
+        worst = max(demos, key=lambda d: d["position_m"]) if demos else {"position_m": float("nan"), "rotation_rad": float("nan")}
+        extra = m["errors"].get("nominal_vs_truth")
+        rows.append([source, f"{m['tracked']}/{m['steps']}", m["stop"] or "—", f"{vs['position_m'] * 1e3:.2f} mm, {vs['rotation_rad']:.4f} rad",
+                     f"{worst['position_m'] * 1e3:.1f} mm, {worst['rotation_rad']:.3f} rad",
+                     f"{extra['position_m'] * 1e3:.1f} mm, {extra['rotation_rad']:.3f} rad" if extra else "—"])
+    return ["## Seed 002: the flipping box", "",
+            f"Three demonstrations ({', '.join(map(str, s['frames']))} frames at {s['size'][0]}×{s['size'][1]}), the pose "
+            f"network trained self-supervised with {', '.join(f'{k} = {v}' for k, v in s['train'].items())} (the `cpu` preset "
+            "trains 30 epochs and does not reach the seed's accuracy either: see the demonstrations guide). Its errors "
+            f"against the ground truth: E_pos {p['e_pos_m']:.3f} m, E_ori {p['e_ori_rad']:.2f} rad (after the best constant "
+            f"offset {p['aligned_e_pos_m']:.3f} m, {p['aligned_e_ori_rad']:.2f} rad; seed 002 Table I: 0.0749 m, 0.212 rad).", "",
+            "The UR5, on a new base pose, holds the box and tracks the nominal object trajectory learned (trajectory "
+            "learning, seed 002 §VI) from the ground-truth poses or from the network's estimates (open loop):", "",
+            _table(rows, ["nominal from", "poses tracked", "stop", "executed vs nominal (RMS)", "worst demonstration vs executed (RMS)",
+                          "nominal vs the ground truth's"]), "",
+            "![pose estimates](seed002/se3/eval/trajectories.png)", "",
+            "![imitation of the ground-truth nominal](seed002/imitation-truth/object_pose.png)", ""]
 
 
 def _write_index(out: Path, summary: dict, servo_runs: dict) -> None:
@@ -260,6 +325,7 @@ def _write_index(out: Path, summary: dict, servo_runs: dict) -> None:
                   _table(rows, ["controller", "episodes", "success (1 cm, 1°)", "strict (1 mm, 0.1°)", "median ‖t‖ (m)",
                                 "median θ (rad)", "median pixel MSE", "sign changes", "stops"]), "",
                   *(f"![{f}]({folder}/{f})" for f in run["figures"]), ""]
+    lines += _seed002_lines(summary["seed002"])
     (out / "index.md").write_text("\n".join(lines))
 
 
@@ -274,4 +340,10 @@ def format_summary(summary: dict) -> str:
         lines.append(f"closed loop ({key}):")
         lines += [f"  {n:>18}: success {a['success_rate']:.2f}, median final |t| {a['median_final_translation_error_m']:.2e} m, "
                   f"median pixel MSE {a['median_final_pixel_mse']:.1f}" for n, a in agg.items()]
+    s = summary["seed002"]
+    lines.append(f"seed 002 flip-box: pose network E_pos {s['pose']['e_pos_m']:.3f} m, E_ori {s['pose']['e_ori_rad']:.2f} rad")
+    for source, m in s["imitation"].items():
+        vs = m["errors"]["vs_nominal"]
+        lines.append(f"  imitation from {source:>7}: {m['tracked']}/{m['steps']} poses tracked, stop {m['stop'] or 'none'}"
+                     + (f", executed vs nominal {vs['position_m'] * 1e3:.2f} mm RMS" if vs else ""))
     return "\n".join(lines)
