@@ -59,6 +59,15 @@ def test_semi_supervision_adds_the_benchmark_term(demos, tmp_path):
     assert "bench" in header and json.loads((run / "se3.json").read_text())["mode"] == "semi"
 
 
+def test_the_supervised_control_fits_the_true_poses(demos, tmp_path):
+    run = train_se3({"demos": str(demos), "out": str(tmp_path / "sup"), "mode": "supervised", "epochs": 20, "lr": 3e-3,
+                     "head": "pose", **{**TINY, "pairs_per_epoch": 60}})
+    lines = (run / "metrics.csv").read_text().splitlines()
+    assert lines[0].split(",") == ["epoch", "total", "supervised", "time"]
+    losses = [float(r.split(",")[1]) for r in lines[1:]]
+    assert losses[-1] < 0.5 * losses[0]
+
+
 def test_bad_configs_are_refused(demos, tmp_path):
     with pytest.raises(ValueError, match="mode must be 'self'"):
         train_se3({"demos": str(demos), "out": str(tmp_path / "x"), "mode": "both"})

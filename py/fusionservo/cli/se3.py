@@ -37,8 +37,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sub = se3.add_subparsers(dest="se3_command", required=True, metavar="{train,evaluate}")
     tr = sub.add_parser("train", help="train the pose network (U-Net + twist head) on a demonstrations folder")
     tr.add_argument("--demos", required=True, help="demonstrations folder (from `fusionservo demos`)")
-    tr.add_argument("--mode", choices=["self", "semi"], default="self",
-                    help="self: fully self-supervised; semi: + the end poses of each demonstration (default self)")
+    tr.add_argument("--mode", choices=["self", "semi", "supervised"], default="self",
+                    help="self: fully self-supervised; semi: + the end poses of each demonstration; supervised: every "
+                         "frame's true pose, the control that shows what the network can learn (default self)")
     tr.add_argument("--preset", choices=tuple(PRESETS), default="cpu", help="cpu: ≤ 20 min on 2 cores (default); paper: GPU-sized")
     tr.add_argument("--head", choices=["twist", "pose"], default="twist",
                     help="twist: the last layer outputs ξ (the seed's, default); pose: it outputs t and ω, mapped to ξ")

@@ -5,7 +5,10 @@ Every consecutive pair ``(t, t+1)`` of every demonstration is a training sample 
 adds the pairs ``(t, t+2) … (t, t+k)``: larger motions between the two frames; the seed trains
 and tests on the same frames: self-supervision needs no held-out labels). The frames are resized
 to the preset's input size (area for RGB, nearest for depth and mask, ``K`` scaled about the
-pixel corner). ``mode="self"`` uses the losses of :mod:`.objective` only; ``mode="semi"`` adds
+pixel corner). ``mode="supervised"`` is the control that needs labels: the squared error of each
+frame's predicted translation against the true ``cTo``'s plus 0.1 × that of its rotation matrix,
+nothing else (what the network can learn when the signal is not the question).
+``mode="self"`` uses the losses of :mod:`.objective` only; ``mode="semi"`` adds
 the benchmark loss (eq. 11) on the two end frames of each demonstration, whose world poses are
 taken as known (seed 002 §IV.B). A run folder holds ``se3.json`` (the resolved config and what
 the demonstrations were), ``checkpoint.pt`` (weights, optimizer, RNG, epoch; written atomically
@@ -33,6 +36,7 @@ from .._folders import check_replaceable, clear_stale_writes, output_lock
 from .._io import read_json, write_text_atomic
 from ..data.demos import Demonstrations, load_demos
 from ..learn.run_folder import RunError, load_pt, save_atomic
+from .lie import se3_exp
 from .losses import bench_loss
 from .network import HEADS, PoseUNet, network_input
 from .objective import WARP_DEPTHS, LossWeights, siamese_loss
@@ -40,6 +44,7 @@ from .presets import PRESETS
 
 FORMAT_VERSION = 1
 META = "se3.json"
+MODES = ("self", "semi", "supervised")
 DEFAULTS = {"demos": None, "out": None, "mode": "self", "preset": "cpu", "seed": 0, "bench_weight": 10.0, "head": "twist",
             "warp_depth": "completed", "max_gap": 1,
             "weights": asdict(LossWeights()), **PRESETS["cpu"]}
@@ -60,8 +65,9 @@ def resolve(config: Mapping) -> dict:
         raise ValueError(f"warp_depth must be one of {WARP_DEPTHS}, got {cfg['warp_depth']!r}")
     if cfg["head"] not in HEADS:
         raise ValueError(f"head must be one of {HEADS}, got {cfg['head']!r}")
-    if cfg["mode"] not in ("self", "semi"):
-        raise ValueError(f"mode must be 'self' (fully self-supervised) or 'semi' (+ end poses), got {cfg['mode']!r}")
+    if cfg["mode"] not in MODES:
+        raise ValueError(f"mode must be 'self' (fully self-supervised), 'semi' (+ end poses) or 'supervised' "
+                         f"(every frame's true pose: the capacity control), got {cfg['mode']!r}")
     for key in ("demos", "out"):
         if not cfg[key]:
             raise ValueError(f"{key} is required")
@@ -111,6 +117,18 @@ def _pairs(frames: list[dict], max_gap: int = 1) -> np.ndarray:
 def _batch(frames: list[dict], rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     pick = lambda key: torch.tensor(np.stack([frames[k][key][[t, t1]] for k, t, t1 in rows]))  # noqa: E731
     return pick("rgb"), pick("depth"), pick("mask")
+
+
+def _true_poses(frames: list[dict], rows: np.ndarray) -> torch.Tensor:
+    """``(B, 2, 4, 4)`` true ``cTo`` of both frames of each pair (the supervised control only)."""
+    return torch.tensor(np.stack([np.linalg.inv(frames[k]["g_wc"]) @ frames[k]["wTo"][[t, t1]] for k, t, t1 in rows]),
+                        dtype=torch.float32)
+
+
+def supervised_loss(model: PoseUNet, rgb: torch.Tensor, depth: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
+    """The supervised control's loss on a batch of pairs: ``‖t̂ − t‖² + 0.1·‖R̂ − R‖²_F`` per frame, averaged."""
+    g = torch.stack([se3_exp(model(network_input(rgb[:, i], depth[:, i])).xi) for i in (0, 1)], 1)
+    return (((g[..., :3, 3] - true[..., :3, 3]) ** 2).sum(-1) + 0.1 * ((g[..., :3, :3] - true[..., :3, :3]) ** 2).sum((-1, -2))).mean()
 
 
 def _ends(frames: list[dict]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -185,8 +203,13 @@ def _fit(cfg: dict, run: Path, demos: Demonstrations, state: dict | None, progre
         sums: dict[str, float] = {}
         steps = range(0, len(order), cfg["batch_size"])
         for a in tqdm(steps, desc=f"se3 epoch {epoch + 1}/{cfg['epochs']}", unit="batch", disable=not progress, leave=False):
-            rgb, depth, mask = _batch(frames, pairs[order[a : a + cfg["batch_size"]]])
-            loss, parts = siamese_loss(model, rgb, depth, mask, Kt, weights, cfg["warp_depth"])
+            rows = pairs[order[a : a + cfg["batch_size"]]]
+            rgb, depth, mask = _batch(frames, rows)
+            if cfg["mode"] == "supervised":
+                loss = supervised_loss(model, rgb, depth, _true_poses(frames, rows))
+                parts = {"supervised": float(loss.detach()), "total": float(loss.detach())}
+            else:
+                loss, parts = siamese_loss(model, rgb, depth, mask, Kt, weights, cfg["warp_depth"])
             if ends is not None:
                 bench = bench_loss(ends[2], model(network_input(ends[0], ends[1])).xi, ends[3])
                 loss = loss + cfg["bench_weight"] * bench
@@ -206,7 +229,7 @@ def _fit(cfg: dict, run: Path, demos: Demonstrations, state: dict | None, progre
 
 
 def _write_metrics(run: Path, history: list[dict]) -> None:
-    keys = ["epoch", "total", "photo", "consis", "volume", "auto", "depth"] + (["bench"] if "bench" in history[0] else []) + ["time"]
+    keys = ["epoch", "total"] + [k for k in history[0] if k not in ("epoch", "time", "total")] + ["time"]
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(keys)
