@@ -25,6 +25,7 @@ KINDS: dict[str, tuple[str, tuple[str, ...]]] = {
     "demonstrations": ("demos.json", ("format_version", "task", "demos")),
     "se3 run": ("se3.json", ("format_version", "mode", "config")),
     "imitation": ("summary.json", ("format_version", "command", "workcell", "errors")),
+    "live run": ("summary.json", ("format_version", "command", "camera", "robot", "controller")),
 }
 #: Hidden file a command writes first into a folder it fills over a long job (a report, an
 #: ablation), so that an interrupted folder is still recognized as its own by the rerun.

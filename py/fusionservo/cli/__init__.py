@@ -254,12 +254,13 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--out", required=True, help="report folder")
     sv.set_defaults(func=_servo)
 
-    from . import hand_eye, imitate, learning, se3
+    from . import hand_eye, imitate, learning, live, se3
 
     learning.register(sub)
     se3.register(sub)
     imitate.register(sub)
     hand_eye.register(sub)
+    live.register(sub)
     return ap
 
 
