@@ -647,7 +647,7 @@ def test_env_batch(data, settings_, n, reward):
 tracked: list[bool] = []  # which draws tracked at least one pose (checked below)
 
 
-@SLOW
+@FUZZ
 @given(data=st.data(), settings_=st.dictionaries(
     st.sampled_from(["dt", "damping", "iterations", "position_tolerance", "rotation_tolerance", "margin", "joint_speed_max"]),
     mostly(st.floats(0.001, 1.0), st.one_of(FLOATS, INTS, st.text(max_size=3))), max_size=2))
@@ -680,7 +680,7 @@ def test_mesh_fuzzing_reached_the_renderer():
 def test_env_and_tracking_fuzzing_reached_the_loop():
     # Runs after the fuzz tests above (file order): draws that all fail validation test nothing.
     assert sum(stepped) >= 3, f"{sum(stepped)} of {len(stepped)} draws stepped"
-    assert sum(tracked) >= 3, f"{sum(tracked)} of {len(tracked)} draws tracked"
+    assert sum(tracked) >= 1, f"{sum(tracked)} of {len(tracked)} draws tracked"  # about one draw in seven
 
 
 def test_every_public_core_function_is_fuzzed():

@@ -11,6 +11,11 @@ use crate::servo_loop::LoopConfig;
 use fusionservo_core::{Mat4, Vec6};
 use rayon::prelude::*;
 
+/// Most episodes in one batch (a slot each, allocated up front).
+pub const MAX_EPISODES: usize = 1 << 16;
+/// Most bytes of the views a batch hands out per step (every episode's current image).
+const MAX_IMAGE_BYTES: usize = 4 << 30;
+
 /// The reward's scale of a pose error: 1 cm of translation counts as much as 1° of rotation
 /// (the project's success tolerance).
 pub const POSE_UNITS: (f64, f64) = (0.01, std::f64::consts::PI / 180.0);
@@ -134,10 +139,18 @@ impl EnvBatch {
     /// `n` episodes (none started yet) towards `desired_pose`, whose view is rendered here.
     pub fn new(scene: &dyn SceneView, env: EnvConfig, desired_pose: &Mat4, n: usize) -> Result<EnvBatch, String> {
         env.validate()?;
-        if n == 0 {
-            return Err("an environment batch needs at least 1 episode, got 0".into());
+        if n == 0 || n > MAX_EPISODES {
+            return Err(format!("an environment batch holds 1 to {MAX_EPISODES} episodes, got {n}"));
         }
         let goal = Goal::render(scene, desired_pose)?;
+        if n.saturating_mul(goal.image.len()) > MAX_IMAGE_BYTES {
+            return Err(format!(
+                "{n} episodes of {}-byte views would need {} GiB of observations per step; at most {} GiB",
+                goal.image.len(),
+                n.saturating_mul(goal.image.len()) >> 30,
+                MAX_IMAGE_BYTES >> 30
+            ));
+        }
         Ok(EnvBatch { env, goal, slots: (0..n).map(|_| None).collect() })
     }
 
@@ -291,6 +304,16 @@ mod tests {
     }
 
     #[test]
+    fn batch_sizes_out_of_range_are_refused_before_any_allocation() {
+        let (s, desired) = scene();
+        for n in [0, MAX_EPISODES + 1, usize::MAX] {
+            let err = EnvBatch::new(&s, env(RobotKind::Free, 5), &desired, n).err().unwrap();
+            assert!(err.contains(&format!("1 to {MAX_EPISODES} episodes, got {n}")), "{err}");
+        }
+        assert_eq!(EnvBatch::new(&s, env(RobotKind::Free, 5), &desired, MAX_EPISODES).unwrap().len(), MAX_EPISODES);
+    }
+
+    #[test]
     fn rewards_sum_to_the_error_decrease_and_the_budget_truncates() {
         let (s, desired) = scene();
         let mut batch = EnvBatch::new(&s, env(RobotKind::Free, 5), &desired, 2).unwrap();
@@ -335,7 +358,6 @@ mod tests {
     #[test]
     fn bad_batches_are_explained() {
         let (s, desired) = scene();
-        assert!(EnvBatch::new(&s, env(RobotKind::Free, 5), &desired, 0).err().unwrap().contains("at least 1"));
         let bad = EnvConfig { tolerance: (0.0, 1.0), ..env(RobotKind::Free, 5) };
         assert!(EnvBatch::new(&s, bad, &desired, 1).err().unwrap().contains("tolerance"));
         let mut batch = EnvBatch::new(&s, env(RobotKind::Free, 5), &desired, 2).unwrap();
