@@ -647,15 +647,23 @@ def test_env_batch(data, settings_, n, reward):
 tracked: list[bool] = []  # which draws tracked at least one pose (checked below)
 
 
+#: Valid values of ``ur5_track``'s settings, key by key (the fuzz mixes in invalid ones).
+TRACK_SETTINGS = {"dt": st.floats(0.01, 0.1), "damping": st.floats(1e-4, 0.1), "iterations": st.integers(1, 50),
+                  "position_tolerance": st.floats(1e-4, 1e-2), "rotation_tolerance": st.floats(1e-3, 0.1),
+                  "margin": st.floats(0.0, 0.01), "joint_speed_max": st.floats(1.0, 6.0)}
+
+
 @FUZZ
-@given(data=st.data(), settings_=st.dictionaries(
-    st.sampled_from(["dt", "damping", "iterations", "position_tolerance", "rotation_tolerance", "margin", "joint_speed_max"]),
-    mostly(st.floats(0.001, 1.0), st.one_of(FLOATS, INTS, st.text(max_size=3))), max_size=2))
+@given(data=st.data(), settings_=st.fixed_dictionaries({}, optional={
+    k: mostly(v, st.one_of(FLOATS, INTS, st.text(max_size=3))) for k, v in TRACK_SETTINGS.items()}))
 def test_ur5_track(data, settings_):
     rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
     q = np.array([[0.0, -1.2, 1.5, -1.8, -1.57, 0.0]]) + np.linspace(0, 0.05, data.draw(st.integers(0, 4)))[:, None]
     reach = _core.ur5_forward(q).reshape(-1, 16)
-    targets = data.draw(mutated(perturbed(rng, reach, data.draw(st.sampled_from(REGIMES)), data.draw(st.sampled_from([0.0, 1e-3, 1.0])))))
+    moved = reach.copy()
+    moved[:, [3, 7, 11]] += rng.uniform(-1e-3, 1e-3, (len(reach), 3))  # rigid still: only the translations move
+    fuzzed = st.tuples(st.sampled_from(REGIMES), st.sampled_from([1e-3, 1.0])).flatmap(lambda rs: mutated(perturbed(rng, reach, *rs)))
+    targets = data.draw(mostly(st.just(moved), fuzzed))
     out = attempt(lambda: _core.ur5_track(targets, settings_))
     tracked.append(out is not None and len(out["joints"]) > 0)
     if out is not None:
@@ -680,7 +688,7 @@ def test_mesh_fuzzing_reached_the_renderer():
 def test_env_and_tracking_fuzzing_reached_the_loop():
     # Runs after the fuzz tests above (file order): draws that all fail validation test nothing.
     assert sum(stepped) >= 3, f"{sum(stepped)} of {len(stepped)} draws stepped"
-    assert sum(tracked) >= 1, f"{sum(tracked)} of {len(tracked)} draws tracked"  # about one draw in seven
+    assert sum(tracked) >= 3, f"{sum(tracked)} of {len(tracked)} draws tracked"
 
 
 def test_every_public_core_function_is_fuzzed():
