@@ -260,3 +260,15 @@ def test_bad_input_exits_2_with_a_clear_message(tmp_path, capsys, extra, message
         del args[i:i + 2]
     assert main(args + extra) == 2
     assert message in capsys.readouterr().err
+
+
+def test_capture_desired_saves_the_cameras_frame_for_a_later_run(scene, tmp_path, capsys):
+    frames = scene.render(start_poses(scene, 2, 3))
+    write_video(tmp_path / "v.avi", frames)
+    assert main(["live", "--camera", str(tmp_path / "v.avi"), "--capture-desired", str(tmp_path / "desired.png")]) == 0
+    np.testing.assert_array_equal(cv2.cvtColor(cv2.imread(str(tmp_path / "desired.png")), cv2.COLOR_BGR2RGB), frames[0])
+    assert json.loads(capsys.readouterr().out)["size"] == [SIZE, SIZE]
+    assert main(["live", "--camera", "sim", "--capture-desired", str(tmp_path / "d.png")]) == 2
+    assert "reads a real camera" in capsys.readouterr().err
+    assert main(["live", "--camera", "sim", "--out", str(tmp_path / "o")]) == 2
+    assert "--controller is required" in capsys.readouterr().err

@@ -59,11 +59,39 @@ def _desired(spec: str, robot, simulated: bool):
     return np.ascontiguousarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
 
 
+def _capture(args: argparse.Namespace) -> int:
+    """``--capture-desired FILE``: the camera's current frame (the arm at the desired pose) as the
+    desired view of a later ``--desired FILE`` run; no robot is moved or contacted."""
+    import cv2
+
+    from .._io import write_bytes_atomic
+
+    if args.camera == "sim":
+        raise ValueError("--capture-desired reads a real camera (index, file or URL); the simulator's is --desired sim")
+    camera = _camera(args.camera, None, False, False)
+    try:
+        rgb, _ = camera.read()
+    finally:
+        camera.close()
+    ok, png = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise ValueError(f"the {rgb.shape[1]}×{rgb.shape[0]} frame could not be encoded as PNG")
+    write_bytes_atomic(args.capture_desired, png.tobytes())
+    print(json.dumps({"desired": str(args.capture_desired), "size": [int(rgb.shape[1]), int(rgb.shape[0])]}, indent=2))
+    return 0
+
+
 def _live(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
 
     import numpy as np
+
+    if args.capture_desired is not None:
+        return _capture(args)
+    for flag, value in (("--controller", args.controller), ("--out", args.out)):
+        if value is None:
+            raise ValueError(f"{flag} is required (except with --capture-desired)")
 
     from .. import geometry as g
     from .._folders import check_replaceable, mark, output_lock
@@ -155,8 +183,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     lv.add_argument("--camera", required=True,
                     help="sim (the simulator's rendered view), a device index (0), a video file or a stream URL (OpenCV)")
     lv.add_argument("--robot", default="sim", help="sim (the simulated UR5 or free camera) or ur:HOST (ur_rtde) (default sim)")
-    lv.add_argument("--controller", required=True,
-                    help="pbvs | ibvs (ground truth: --robot sim only) | PATH.onnx | PATH.pt (a policy: any robot)")
+    lv.add_argument("--controller",
+                    help="pbvs | ibvs (ground truth: --robot sim only) | PATH.onnx | PATH.pt (a policy: any robot); required "
+                         "unless --capture-desired")
     lv.add_argument("--desired", default="sim", help="the desired view: an image file, or sim (the simulator's view from "
                                                      "the scene's reference pose; the default)")
     lv.add_argument("--dry-run", action="store_true", help="compute and log the commands, send none")
@@ -177,5 +206,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ur.add_argument("--hand-eye", help="the camera mount: the JSON of fusionservo calibrate-hand-eye (its e_T_c)")
     ur.add_argument("--ur-speed", type=_pair, default=(0.2, 0.5), help="speedL's flange limits V,W (default 0.2,0.5)")
     ur.add_argument("--ur-acceleration", type=float, default=0.25, help="speedL's acceleration in m/s² (default 0.25)")
-    lv.add_argument("--out", required=True, help="output folder: summary.json, trajectory.npz, mcap/live.mcap")
+    lv.add_argument("--capture-desired", metavar="FILE",
+                    help="save the camera's current frame as FILE (PNG) for a later --desired FILE, and exit: with the "
+                         "arm at the desired pose first, then moved to a start")
+    lv.add_argument("--out", help="output folder: summary.json, trajectory.npz, mcap/live.mcap")
     lv.set_defaults(func=_live)
