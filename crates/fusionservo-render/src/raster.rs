@@ -10,12 +10,13 @@
 //! (Sutherland & Hodgman 1974; the planes of a clipped one come from its camera-frame vertices),
 //! covered by the pixel-centre rule with a top-left tie break, and z-tested on 1/Z. Shading runs
 //! once per pixel on the nearest triangle (a visibility buffer), so hidden surfaces cost no
-//! texture reads.
+//! texture reads. A view rendered alone is drawn as two bands of rows on two threads.
 
 use fusionservo_core::se3::{check_rigid, inverse, rotation};
 use fusionservo_core::{Mat4, Vec3};
 use rayon::prelude::*;
 use std::cell::RefCell;
+use std::ops::Range;
 
 use crate::camera::Camera;
 use crate::error::RenderError;
@@ -81,7 +82,24 @@ pub fn render_batch(
         .zip(depth.par_chunks_mut(n))
         .zip(mask.par_chunks_mut(n))
         .zip(poses.par_iter())
-        .try_for_each(|(((rgb, depth), mask), pose)| render_into(scene, camera, pose, rgb, Some(depth), Some(mask)))
+        // One view alone gets both cores by its bands; several get one each.
+        .for_each(|(((rgb, depth), mask), pose)| {
+            draw_view(scene, camera, pose, rgb, Some(depth), Some(mask), if poses.len() == 1 { 2 } else { 1 })
+        });
+    Ok(())
+}
+
+/// Draws a checked view on this thread's scratch buffers in `bands` bands of rows.
+fn draw_view(
+    scene: &MeshScene,
+    camera: &Camera,
+    w_t_c: &Mat4,
+    rgb: &mut [u8],
+    depth: Option<&mut [f32]>,
+    mask: Option<&mut [u16]>,
+    bands: usize,
+) {
+    SCRATCH.with_borrow_mut(|scratch| draw_for_cpu(scene, camera, w_t_c, rgb, depth, mask, bands, scratch));
 }
 
 fn check_pose(scene: &MeshScene, w_t_c: &Mat4) -> Result<(), RenderError> {
@@ -118,12 +136,18 @@ pub fn render_into(
         )));
     }
     check_pose(scene, w_t_c)?;
-    SCRATCH.with_borrow_mut(|scratch| draw_for_cpu(scene, camera, w_t_c, rgb, depth, mask, scratch));
+    draw_view(scene, camera, w_t_c, rgb, depth, mask, 2);
     Ok(())
 }
 
+/// A view of at least twice this many rows, rendered alone, is split into two bands of rows
+/// rasterized on two threads (the servo loop renders one view per step); a batch's views keep one
+/// thread each, as they already fill the cores.
+const MIN_BAND_ROWS: usize = 32;
+
 /// [`draw`] compiled for the CPU it runs on: the x86-64-v3 instruction set (AVX2, BMI) where the
 /// CPU has it. The same pixels to the bit: the compiler never fuses a multiply and an add unasked.
+#[allow(clippy::too_many_arguments)]
 fn draw_for_cpu(
     scene: &MeshScene,
     camera: &Camera,
@@ -131,18 +155,20 @@ fn draw_for_cpu(
     rgb: &mut [u8],
     depth: Option<&mut [f32]>,
     mask: Option<&mut [u16]>,
+    bands: usize,
     scratch: &mut Scratch,
 ) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("bmi2") {
         // SAFETY: the features `draw_v3` is compiled for were detected on this CPU.
-        return unsafe { draw_v3(scene, camera, w_t_c, rgb, depth, mask, scratch) };
+        return unsafe { draw_v3(scene, camera, w_t_c, rgb, depth, mask, bands, scratch) };
     }
-    draw(scene, camera, w_t_c, rgb, depth, mask, scratch)
+    draw(scene, camera, w_t_c, rgb, depth, mask, bands, scratch)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,bmi1,bmi2,lzcnt,popcnt")]
+#[allow(clippy::too_many_arguments)]
 fn draw_v3(
     scene: &MeshScene,
     camera: &Camera,
@@ -150,49 +176,72 @@ fn draw_v3(
     rgb: &mut [u8],
     depth: Option<&mut [f32]>,
     mask: Option<&mut [u16]>,
+    bands: usize,
     scratch: &mut Scratch,
 ) {
-    draw(scene, camera, w_t_c, rgb, depth, mask, scratch)
+    draw(scene, camera, w_t_c, rgb, depth, mask, bands, scratch)
 }
 
 /// Per-thread buffers a frame needs besides its outputs, kept from frame to frame: no
 /// allocation and no page faults per frame (a batch's views share each thread's).
 #[derive(Default)]
 struct Scratch {
-    nearest: Vec<u64>,
+    /// Every object's vertices in camera coordinates.
     points: Vec<Vec3>,
     /// Each vertex's pixel and 1/Z (NaN before the near plane).
     pixels: Vec<[f64; 3]>,
+    /// Each object's first vertex and first (global) triangle, then one past the last.
+    first_vertex: Vec<usize>,
+    first_triangle: Vec<u32>,
+    band: Band,
+}
+
+/// What rasterizing a band of a view's rows needs of its own.
+#[derive(Default)]
+struct Band {
+    nearest: Vec<u64>,
     slot: Vec<u32>,
     setups: Vec<Setup>,
 }
 
 thread_local! {
     static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
+    /// The band a thread rasterizes of a view another thread set up.
+    static BAND: RefCell<Band> = RefCell::new(Band::default());
+}
+
+/// A view's vertices, set up once and read by each of its bands.
+struct Projected<'a> {
+    points: &'a [Vec3],
+    pixels: &'a [[f64; 3]],
+    first_vertex: &'a [usize],
+    first_triangle: &'a [u32],
+    /// The light's direction in the camera frame and its ambient part.
+    light: Option<(Vec3, f64)>,
 }
 
 #[inline(always)] // into `draw_v3`, compiled there for its instruction set
+#[allow(clippy::too_many_arguments)]
 fn draw(
     scene: &MeshScene,
     camera: &Camera,
     w_t_c: &Mat4,
     rgb: &mut [u8],
-    mut depth: Option<&mut [f32]>,
-    mut mask: Option<&mut [u16]>,
+    depth: Option<&mut [f32]>,
+    mask: Option<&mut [u16]>,
+    bands: usize,
     scratch: &mut Scratch,
 ) {
-    let Scratch { nearest, points, pixels, slot, setups } = scratch;
+    let Scratch { points, pixels, first_vertex, first_triangle, band } = scratch;
     let (w, h) = (camera.width(), camera.height());
-    // Per pixel, the nearest surface so far: its 1/Z as f32 bits (positive floats order as their
-    // bits: the nearest has the largest) above the global index of its triangle (objects' triangles
-    // in order), so one integer max is the z-test; 0 where nothing is drawn.
-    nearest.clear();
-    nearest.resize(w * h, 0);
     let c_t_w = inverse(w_t_c);
     // Every object's vertices in camera coordinates, and their pixels (projected once per vertex).
     points.clear();
     pixels.clear();
-    let (mut first_vertex, mut first_triangle) = (vec![0], vec![0u32]);
+    first_vertex.clear();
+    first_vertex.push(0);
+    first_triangle.clear();
+    first_triangle.push(0);
     for object in scene.objects() {
         let c_t_o = c_t_w * object.pose;
         let (r, t) = (c_t_o.fixed_view::<3, 3>(0, 0), c_t_o.fixed_view::<3, 1>(0, 3));
@@ -209,6 +258,52 @@ fn draw(
         first_vertex.push(points.len());
         first_triangle.push(first_triangle[first_triangle.len() - 1] + object.mesh.triangles().len() as u32);
     }
+    let light = scene.light().map(|l| (rotation(&c_t_w) * l.direction_world, l.ambient));
+    let view = Projected { points, pixels, first_vertex, first_triangle, light };
+    if bands < 2 || h < 2 * MIN_BAND_ROWS {
+        return draw_band(scene, camera, &view, 0..h, rgb, depth, mask, band);
+    }
+    let mid = h / 2;
+    let (rgb_top, rgb_bottom) = rgb.split_at_mut(mid * w * 3);
+    let ((depth_top, depth_bottom), (mask_top, mask_bottom)) = (split(depth, mid * w), split(mask, mid * w));
+    rayon::join(
+        || draw_band(scene, camera, &view, 0..mid, rgb_top, depth_top, mask_top, band),
+        || BAND.with_borrow_mut(|b| draw_band(scene, camera, &view, mid..h, rgb_bottom, depth_bottom, mask_bottom, b)),
+    );
+}
+
+/// An optional buffer cut in two at `at`.
+fn split<T>(buffer: Option<&mut [T]>, at: usize) -> (Option<&mut [T]>, Option<&mut [T]>) {
+    match buffer {
+        Some(b) => {
+            let (first, second) = b.split_at_mut(at);
+            (Some(first), Some(second))
+        }
+        None => (None, None),
+    }
+}
+
+/// Rasterizes and shades the rows `rows` of a view into the buffers of those rows.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn draw_band(
+    scene: &MeshScene,
+    camera: &Camera,
+    view: &Projected<'_>,
+    rows: Range<usize>,
+    rgb: &mut [u8],
+    mut depth: Option<&mut [f32]>,
+    mut mask: Option<&mut [u16]>,
+    band: &mut Band,
+) {
+    let Band { nearest, slot, setups } = band;
+    let Projected { points, pixels, first_vertex, first_triangle, light } = *view;
+    let w = camera.width();
+    // Per pixel, the nearest surface so far: its 1/Z as f32 bits (positive floats order as their
+    // bits: the nearest has the largest) above the global index of its triangle (objects' triangles
+    // in order), so one integer max is the z-test; 0 where nothing is drawn.
+    nearest.clear();
+    nearest.resize(w * rows.len(), 0);
     for (oi, object) in scene.objects().iter().enumerate() {
         let (pts, pix) = (&points[first_vertex[oi]..first_vertex[oi + 1]], &pixels[first_vertex[oi]..first_vertex[oi + 1]]);
         for (ti, tri) in object.mesh.triangles().iter().enumerate() {
@@ -219,18 +314,18 @@ fn draw(
             let p = || [pts[a], pts[b], pts[c]];
             if !(pa[0].is_nan() || pb[0].is_nan() || pc[0].is_nan()) {
                 let corners = [[pa[0], pa[1]], [pb[0], pb[1]], [pc[0], pc[1]]];
-                cover(camera, &corners, || screen_plane(&[pa, pb, pc]), index, nearest);
+                cover(w, &rows, &corners, || screen_plane(&[pa, pb, pc]), index, nearest);
                 continue;
             }
             let mut clipped = [Vec3::zeros(); 4];
             match clip_near(p(), scene.near(), &mut clipped) {
                 3 => {
                     let polygon = [0, 1, 2].map(|k| camera.project(&clipped[k]));
-                    cover(camera, &polygon, || inverse_depth_plane(camera, &p()), index, nearest);
+                    cover(w, &rows, &polygon, || inverse_depth_plane(camera, &p()), index, nearest);
                 }
                 4 => {
                     let polygon = [0, 1, 2, 3].map(|k| camera.project(&clipped[k]));
-                    cover(camera, &polygon, || inverse_depth_plane(camera, &p()), index, nearest);
+                    cover(w, &rows, &polygon, || inverse_depth_plane(camera, &p()), index, nearest);
                 }
                 _ => {}
             }
@@ -238,7 +333,6 @@ fn draw(
     }
     // Shading: one setup per visible triangle (those some pixel shows, marked first), in
     // triangle order, so that the pixel loop below reads its setup without a branch.
-    let light = scene.light().map(|l| (rotation(&c_t_w) * l.direction_world, l.ambient));
     slot.clear();
     slot.resize(first_triangle[first_triangle.len() - 1] as usize, u32::MAX);
     for &n in nearest.iter().filter(|&&n| n != 0) {
@@ -257,10 +351,10 @@ fn draw(
         }
     }
     let fill = scene.fill();
-    for y in 0..h {
+    for y in rows.clone() {
         let fy = f64::from(y as i32); // sides < 2^15: i32 converts in one instruction
         for x in 0..w {
-            let i = y * w + x;
+            let i = (y - rows.start) * w + x;
             if nearest[i] == 0 {
                 rgb[i * 3..i * 3 + 3].copy_from_slice(&fill);
                 if let Some(d) = depth.as_deref_mut() {
@@ -328,9 +422,7 @@ fn inverse_depth_plane(camera: &Camera, p: &[Vec3; 3]) -> Option<[f64; 3]> {
 /// the 2×3 matrix of the vertices' texture coordinates, and `Σλ = 1` gives `1/Z = (1ᵀB⁻¹K⁻¹)p`.
 #[inline(always)]
 fn shading_setup(camera: &Camera, p: &[Vec3; 3], t: [[f64; 2]; 3], pix: [[f64; 3]; 3], light: Option<(Vec3, f64)>) -> Setup {
-    let shade = light.map_or(1.0, |(l, ambient)| {
-        ambient + (1.0 - ambient) * (p[1] - p[0]).cross(&(p[2] - p[0])).normalize().dot(&l).abs()
-    });
+    let shade = light.map_or(1.0, |(l, ambient)| ambient + (1.0 - ambient) * (p[1] - p[0]).cross(&(p[2] - p[0])).normalize().dot(&l).abs());
     if !(pix[0][0].is_nan() || pix[1][0].is_nan() || pix[2][0].is_nan()) {
         // The planes through (u, v, value) of the three vertices, sharing one determinant.
         let (du, dv) = ([pix[1][0] - pix[0][0], pix[2][0] - pix[0][0]], [pix[1][1] - pix[0][1], pix[2][1] - pix[0][1]]);
@@ -357,28 +449,30 @@ fn shading_setup(camera: &Camera, p: &[Vec3; 3], t: [[f64; 2]; 3], pix: [[f64; 3
     Setup { q: map([1.0; 3]), g, shade: shade as f32 }
 }
 
-/// Z-tests the pixels whose centres the convex `polygon` (a triangle, or one clipped at
-/// `Z = near` to 3 or 4 vertices) covers, marking each it wins with `index`. `plane` (the 1/Z
-/// plane, `None` when degenerate) is asked for only when some pixel centre is in the bounding box.
+/// Z-tests the pixels of rows `rows` (of a `w`-pixel-wide view; `nearest` holds those rows) whose
+/// centres the convex `polygon` (a triangle, or one clipped at `Z = near` to 3 or 4 vertices)
+/// covers, marking each it wins with `index`. `plane` (the 1/Z plane, `None` when degenerate) is
+/// asked for only when some pixel centre is in the bounding box.
 #[inline(always)]
 fn cover<const N: usize>(
-    camera: &Camera,
+    w: usize,
+    rows: &Range<usize>,
     polygon: &[[f64; 2]; N],
     plane: impl FnOnce() -> Option<[f64; 3]>,
     index: u32,
     nearest: &mut [u64],
 ) {
-    let (w, h) = (camera.width(), camera.height());
     let (mut x_lo, mut x_hi, mut y_lo, mut y_hi) = (polygon[0][0], polygon[0][0], polygon[0][1], polygon[0][1]);
     for v in &polygon[1..] {
         (x_lo, x_hi, y_lo, y_hi) = (min(x_lo, v[0]), max(x_hi, v[0]), min(y_lo, v[1]), max(y_hi, v[1]));
     }
-    // The pixel centres inside the bounding box.
-    if !(x_hi >= 0.0 && y_hi >= 0.0 && x_lo <= (w - 1) as f64 && y_lo <= (h - 1) as f64) {
+    // The pixel centres inside the bounding box, in this band's rows.
+    let (top, bottom) = (rows.start as f64, (rows.end - 1) as f64);
+    if !(x_hi >= 0.0 && y_hi >= top && x_lo <= (w - 1) as f64 && y_lo <= bottom) {
         return;
     }
     let (x0, x1) = (first_at_or_above(x_lo), min(x_hi, (w - 1) as f64) as i32 as usize);
-    let (y0, y1) = (first_at_or_above(y_lo), min(y_hi, (h - 1) as f64) as i32 as usize);
+    let (y0, y1) = (first_at_or_above(max(y_lo, top)), min(y_hi, bottom) as i32 as usize);
     if x0 > x1 || y0 > y1 {
         return;
     }
@@ -406,7 +500,7 @@ fn cover<const N: usize>(
     }
     for y in y0..=y1 {
         let fy = f64::from(y as i32);
-        let row = y * w;
+        let row = (y - rows.start) * w;
         // Per row, each edge's B·y + C once (the same products as a direct evaluation: exact ties stay exact).
         let mut row_terms = [0.0; N];
         for (t, (e, _)) in row_terms.iter_mut().zip(&edges) {
