@@ -170,16 +170,21 @@ def test_the_reconstruction_losses_skip_missing_depth():
     assert autoencoder_loss(torch.ones(1, 3, 2, 2), torch.zeros(1, 3, 2, 2)) == 1
 
 
+def box_pairs(tmp_path, frames: int, every: int):
+    """Every ``every``-th consecutive pair of the first demonstration of a small flipping box:
+    ``rgb``, ``depth``, ``mask`` (the box) as ``(B, 2, …)`` tensors, and ``K``."""
+    d = generate_demos(tmp_path / "box", "flip-box", DemoSettings(size=(32, 64), frames=frames), progress=False)
+    demo = d.demos[0]
+    ts = np.arange(0, len(demo.phase) - 1, every)
+    pairs = lambda a: torch.tensor(np.stack([np.asarray(a)[ts], np.asarray(a)[ts + 1]], 1))  # noqa: E731
+    return pairs(demo.left), pairs(demo.depth), pairs(demo.mask) == 2, torch.tensor(d.K)
+
+
 def test_a_short_siamese_training_lowers_the_loss_and_repeats_exactly(tmp_path):
     from fusionservo.se3.network import PoseUNet
     from fusionservo.se3.objective import siamese_loss
 
-    d = generate_demos(tmp_path / "box", "flip-box", DemoSettings(size=(32, 64), frames=30), progress=False)
-    demo = d.demos[0]
-    ts = np.arange(0, len(demo.phase) - 1, 2)
-    pairs = lambda a: torch.tensor(np.stack([np.asarray(a)[ts], np.asarray(a)[ts + 1]], 1))  # noqa: E731
-    rgb, depth, mask = pairs(demo.left), pairs(demo.depth), pairs(demo.mask) == 2
-    K = torch.tensor(d.K)
+    rgb, depth, mask, K = box_pairs(tmp_path, frames=30, every=2)
 
     def run() -> list[float]:
         torch.manual_seed(0)
@@ -208,12 +213,7 @@ def test_the_sensor_depth_warp_uses_the_measured_depth_and_not_the_decoder(tmp_p
     from fusionservo.se3.network import PoseUNet, network_input
     from fusionservo.se3.objective import siamese_loss
 
-    d = generate_demos(tmp_path / "box", "flip-box", DemoSettings(size=(32, 64), frames=20), progress=False)
-    demo = d.demos[0]
-    ts = np.arange(0, len(demo.phase) - 1, 3)
-    pairs = lambda a: torch.tensor(np.stack([np.asarray(a)[ts], np.asarray(a)[ts + 1]], 1))  # noqa: E731
-    rgb, depth, mask = pairs(demo.left), pairs(demo.depth), pairs(demo.mask) == 2
-    K = torch.tensor(d.K)
+    rgb, depth, mask, K = box_pairs(tmp_path, frames=20, every=3)
     torch.manual_seed(1)
     model = PoseUNet((32, 64), width=4, levels=2, hidden=8)
     with torch.no_grad():

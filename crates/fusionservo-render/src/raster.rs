@@ -84,22 +84,33 @@ pub fn render_batch(
         .zip(poses.par_iter())
         // One view alone gets both cores by its bands; several get one each.
         .for_each(|(((rgb, depth), mask), pose)| {
-            draw_view(scene, camera, pose, rgb, Some(depth), Some(mask), if poses.len() == 1 { 2 } else { 1 })
+            let out = Pixels { rgb, depth: Some(depth), mask: Some(mask) };
+            draw_view(scene, camera, pose, out, if poses.len() == 1 { 2 } else { 1 })
         });
     Ok(())
 }
 
+/// The buffers of a view's pixels, or of a band of its rows: colour, and depth and mask where
+/// asked for.
+struct Pixels<'a> {
+    rgb: &'a mut [u8],
+    depth: Option<&'a mut [f32]>,
+    mask: Option<&'a mut [u16]>,
+}
+
+impl<'a> Pixels<'a> {
+    /// The first `n` pixels and the others.
+    fn split_at(self, n: usize) -> (Pixels<'a>, Pixels<'a>) {
+        let (rgb_first, rgb_rest) = self.rgb.split_at_mut(n * 3);
+        let (depth_first, depth_rest) = self.depth.map(|d| d.split_at_mut(n)).unzip();
+        let (mask_first, mask_rest) = self.mask.map(|m| m.split_at_mut(n)).unzip();
+        (Pixels { rgb: rgb_first, depth: depth_first, mask: mask_first }, Pixels { rgb: rgb_rest, depth: depth_rest, mask: mask_rest })
+    }
+}
+
 /// Draws a checked view on this thread's scratch buffers in `bands` bands of rows.
-fn draw_view(
-    scene: &MeshScene,
-    camera: &Camera,
-    w_t_c: &Mat4,
-    rgb: &mut [u8],
-    depth: Option<&mut [f32]>,
-    mask: Option<&mut [u16]>,
-    bands: usize,
-) {
-    SCRATCH.with_borrow_mut(|scratch| draw_for_cpu(scene, camera, w_t_c, rgb, depth, mask, bands, scratch));
+fn draw_view(scene: &MeshScene, camera: &Camera, w_t_c: &Mat4, out: Pixels<'_>, bands: usize) {
+    SCRATCH.with_borrow_mut(|scratch| draw_for_cpu(scene, camera, w_t_c, out, bands, scratch));
 }
 
 fn check_pose(scene: &MeshScene, w_t_c: &Mat4) -> Result<(), RenderError> {
@@ -136,7 +147,7 @@ pub fn render_into(
         )));
     }
     check_pose(scene, w_t_c)?;
-    draw_view(scene, camera, w_t_c, rgb, depth, mask, 2);
+    draw_view(scene, camera, w_t_c, Pixels { rgb, depth, mask }, 2);
     Ok(())
 }
 
@@ -147,39 +158,19 @@ const MIN_BAND_ROWS: usize = 32;
 
 /// [`draw`] compiled for the CPU it runs on: the x86-64-v3 instruction set (AVX2, BMI) where the
 /// CPU has it. The same pixels to the bit: the compiler never fuses a multiply and an add unasked.
-#[allow(clippy::too_many_arguments)]
-fn draw_for_cpu(
-    scene: &MeshScene,
-    camera: &Camera,
-    w_t_c: &Mat4,
-    rgb: &mut [u8],
-    depth: Option<&mut [f32]>,
-    mask: Option<&mut [u16]>,
-    bands: usize,
-    scratch: &mut Scratch,
-) {
+fn draw_for_cpu(scene: &MeshScene, camera: &Camera, w_t_c: &Mat4, out: Pixels<'_>, bands: usize, scratch: &mut Scratch) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("bmi2") {
         // SAFETY: the features `draw_v3` is compiled for were detected on this CPU.
-        return unsafe { draw_v3(scene, camera, w_t_c, rgb, depth, mask, bands, scratch) };
+        return unsafe { draw_v3(scene, camera, w_t_c, out, bands, scratch) };
     }
-    draw(scene, camera, w_t_c, rgb, depth, mask, bands, scratch)
+    draw(scene, camera, w_t_c, out, bands, scratch)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,bmi1,bmi2,lzcnt,popcnt")]
-#[allow(clippy::too_many_arguments)]
-fn draw_v3(
-    scene: &MeshScene,
-    camera: &Camera,
-    w_t_c: &Mat4,
-    rgb: &mut [u8],
-    depth: Option<&mut [f32]>,
-    mask: Option<&mut [u16]>,
-    bands: usize,
-    scratch: &mut Scratch,
-) {
-    draw(scene, camera, w_t_c, rgb, depth, mask, bands, scratch)
+fn draw_v3(scene: &MeshScene, camera: &Camera, w_t_c: &Mat4, out: Pixels<'_>, bands: usize, scratch: &mut Scratch) {
+    draw(scene, camera, w_t_c, out, bands, scratch)
 }
 
 /// Per-thread buffers a frame needs besides its outputs, kept from frame to frame: no
@@ -221,17 +212,7 @@ struct Projected<'a> {
 }
 
 #[inline(always)] // into `draw_v3`, compiled there for its instruction set
-#[allow(clippy::too_many_arguments)]
-fn draw(
-    scene: &MeshScene,
-    camera: &Camera,
-    w_t_c: &Mat4,
-    rgb: &mut [u8],
-    depth: Option<&mut [f32]>,
-    mask: Option<&mut [u16]>,
-    bands: usize,
-    scratch: &mut Scratch,
-) {
+fn draw(scene: &MeshScene, camera: &Camera, w_t_c: &Mat4, out: Pixels<'_>, bands: usize, scratch: &mut Scratch) {
     let Scratch { points, pixels, first_vertex, first_triangle, band } = scratch;
     let (w, h) = (camera.width(), camera.height());
     let c_t_w = inverse(w_t_c);
@@ -261,42 +242,21 @@ fn draw(
     let light = scene.light().map(|l| (rotation(&c_t_w) * l.direction_world, l.ambient));
     let view = Projected { points, pixels, first_vertex, first_triangle, light };
     if bands < 2 || h < 2 * MIN_BAND_ROWS {
-        return draw_band(scene, camera, &view, 0..h, rgb, depth, mask, band);
+        return draw_band(scene, camera, &view, 0..h, out, band);
     }
     let mid = h / 2;
-    let (rgb_top, rgb_bottom) = rgb.split_at_mut(mid * w * 3);
-    let ((depth_top, depth_bottom), (mask_top, mask_bottom)) = (split(depth, mid * w), split(mask, mid * w));
+    let (top, bottom) = out.split_at(mid * w);
     rayon::join(
-        || draw_band(scene, camera, &view, 0..mid, rgb_top, depth_top, mask_top, band),
-        || BAND.with_borrow_mut(|b| draw_band(scene, camera, &view, mid..h, rgb_bottom, depth_bottom, mask_bottom, b)),
+        || draw_band(scene, camera, &view, 0..mid, top, band),
+        || BAND.with_borrow_mut(|b| draw_band(scene, camera, &view, mid..h, bottom, b)),
     );
-}
-
-/// An optional buffer cut in two at `at`.
-fn split<T>(buffer: Option<&mut [T]>, at: usize) -> (Option<&mut [T]>, Option<&mut [T]>) {
-    match buffer {
-        Some(b) => {
-            let (first, second) = b.split_at_mut(at);
-            (Some(first), Some(second))
-        }
-        None => (None, None),
-    }
 }
 
 /// Rasterizes and shades the rows `rows` of a view into the buffers of those rows.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn draw_band(
-    scene: &MeshScene,
-    camera: &Camera,
-    view: &Projected<'_>,
-    rows: Range<usize>,
-    rgb: &mut [u8],
-    mut depth: Option<&mut [f32]>,
-    mut mask: Option<&mut [u16]>,
-    band: &mut Band,
-) {
+fn draw_band(scene: &MeshScene, camera: &Camera, view: &Projected<'_>, rows: Range<usize>, out: Pixels<'_>, band: &mut Band) {
     let Band { nearest, slot, setups } = band;
+    let Pixels { rgb, mut depth, mut mask } = out;
     let Projected { points, pixels, first_vertex, first_triangle, light } = *view;
     let w = camera.width();
     // Per pixel, the nearest surface so far: its 1/Z as f32 bits (positive floats order as their
