@@ -14,7 +14,7 @@ from fusionservo.se3.evaluate import best_offset, evaluate_se3
 from fusionservo.se3.train import rms_errors, train_se3
 
 TINY = {"input_size": [32, 64], "width": 4, "levels": 2, "hidden": 16, "pairs_per_epoch": 12, "batch_size": 6,
-        "progress": False}
+        "progress": False, "init": "none"}
 
 
 @pytest.fixture(scope="module")
@@ -53,6 +53,29 @@ def test_a_run_resumes_bit_for_bit_and_evaluates(demos, tmp_path):
         train_se3({"demos": str(demos), "out": str(straight), "epochs": 2, "lr": 0.5, "resume": True, **TINY})
 
 
+def test_the_motion_start_fits_the_accumulated_motions_first_and_resumes_bit_for_bit(demos, tmp_path):
+    cfg = {**TINY, "init": "motion", "init_epochs": 1, "init_steps": 30, "demos": str(demos)}
+    straight = train_se3({**cfg, "out": str(tmp_path / "a"), "epochs": 2})
+    lines = (straight / "metrics.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    first, second = (dict(zip(header, r.split(","))) for r in lines[1:])
+    assert first["supervised"] != "" and first["photo"] == "" and second["supervised"] == "" and second["photo"] != ""
+    with np.load(straight / "motion_poses.npz") as z:
+        assert sorted(z.files) == ["demo_0", "demo_1", "demo_2"] and z["demo_0"].shape[1:] == (4, 4)
+    train_se3({**cfg, "out": str(tmp_path / "b"), "epochs": 1})
+    resumed = train_se3({**cfg, "out": str(tmp_path / "b"), "epochs": 2, "resume": True})
+    a = torch.load(straight / "model.pt", weights_only=True)["model"]
+    b = torch.load(resumed / "model.pt", weights_only=True)["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    m = evaluate_se3(straight)["accumulated_motion"]
+    assert np.isfinite(list(m.values())).all() and m["aligned_e_ori_rad"] <= m["e_ori_rad"] + 1e-9
+    assert evaluate_se3(tmp_path / "a")["accumulated_motion"] == m
+    with pytest.raises(ValueError, match="init must be 'motion'"):
+        train_se3({**cfg, "out": str(tmp_path / "x"), "init": "pca"})
+    with pytest.raises(ValueError, match="init_epochs must be an integer"):
+        train_se3({**cfg, "out": str(tmp_path / "x"), "init_epochs": -1})
+
+
 def test_semi_supervision_adds_the_benchmark_term(demos, tmp_path):
     run = train_se3({"demos": str(demos), "out": str(tmp_path / "s"), "mode": "semi", "epochs": 1, **TINY})
     header = (run / "metrics.csv").read_text().splitlines()[0].split(",")
@@ -81,7 +104,7 @@ def test_the_cli_trains_and_evaluates(demos, tmp_path, capsys):
     from fusionservo.cli import main
 
     out = tmp_path / "cli"
-    assert main(["se3", "train", "--demos", str(demos), "--epochs", "1", "--quiet", "--out", str(out)]) == 0
+    assert main(["se3", "train", "--demos", str(demos), "--epochs", "1", "--init", "none", "--quiet", "--out", str(out)]) == 0
     capsys.readouterr()
     assert main(["se3", "evaluate", "--run", str(out)]) == 0
     printed = json.loads(capsys.readouterr().out)

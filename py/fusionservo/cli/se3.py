@@ -11,8 +11,8 @@ def _train(args: argparse.Namespace) -> int:
 
     config = {"demos": args.demos, "out": args.out, "mode": args.mode, "preset": args.preset, "seed": args.seed,
               "head": args.head, "warp_depth": args.warp_depth,
-              "max_gap": args.max_gap, "resume": args.resume, "progress": not args.quiet}
-    for key in ("epochs", "lr", "batch_size"):
+              "max_gap": args.max_gap, "init": args.init, "resume": args.resume, "progress": not args.quiet}
+    for key in ("epochs", "lr", "batch_size", "init_epochs", "init_steps"):
         if getattr(args, key) is not None:
             config[key] = getattr(args, key)
     run = train_se3(config)
@@ -25,7 +25,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     m = evaluate_se3(args.run, args.demos)
     print(json.dumps({k: m[k] for k in ("task", "mode", "frames", "e_pos_m", "e_ori_rad", "aligned_e_pos_m",
-                                        "aligned_e_ori_rad", "total_motion")}, indent=2))
+                                        "aligned_e_ori_rad", "accumulated_motion", "total_motion")}, indent=2))
     return 0
 
 
@@ -47,6 +47,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="depth back-projected in the warp: the network's completed one (the seed's, default) or the sensor's")
     tr.add_argument("--max-gap", type=int, default=1,
                     help="pairs (t, t+k) for k up to this many frames (default 1: the seed's consecutive frames)")
+    tr.add_argument("--init", choices=["motion", "none"], default="motion",
+                    help="motion: the first --init-epochs fit the poses accumulated from pair motions solved on the same "
+                         "losses (no labels; default); none: the seed's start, one constant pose")
+    tr.add_argument("--init-epochs", type=int, help="epochs of the motion start (default 10)")
+    tr.add_argument("--init-steps", type=int, help="Adam steps per pair motion of the motion start (default 300)")
     tr.add_argument("--epochs", type=int, help="epochs (default: the preset's)")
     tr.add_argument("--lr", type=float, help="Adam learning rate (default: the preset's)")
     tr.add_argument("--batch-size", type=int, help="pairs per step (default: the preset's)")

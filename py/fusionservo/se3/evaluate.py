@@ -7,7 +7,8 @@ The estimate of frame t in the world is ``ĝ_wo = g_wc·exp(ξ̂^c_t)`` (eq. 10)
 up to a constant change of object frame (photometric and depth terms see ``g_{t+1}·g_t⁻¹``; the
 volume term only keeps the origin inside the object), so the metrics also give the errors after
 the one constant offset ``T`` that best fits ``ĝ_wo ≈ wTo·T`` over all frames (chordal mean of
-``wTo⁻¹·ĝ_wo``): ``aligned_e_pos_m``, ``aligned_e_ori_rad``.
+``wTo⁻¹·ĝ_wo``): ``aligned_e_pos_m``, ``aligned_e_ori_rad``. A run started from accumulated pair
+motions (``init="motion"``) also gets their errors, Table I's first row: ``accumulated_motion``.
 """
 
 from __future__ import annotations
@@ -55,9 +56,16 @@ def evaluate_se3(run: str | os.PathLike, demos: str | os.PathLike | None = None)
     e_pos, e_ori = rms_errors(est_all, true_all)
     T = best_offset(est_all, true_all)
     a_pos, a_ori = rms_errors(est_all, true_all @ T)
+    starts = run / "motion_poses.npz"
+    if starts.is_file():  # Table I's first row: the accumulated pair motions the run started from
+        with np.load(starts) as z:
+            acc = np.concatenate([f["g_wc"] @ z[f"demo_{k}"] for k, f in enumerate(frames)])
+        a, b = rms_errors(acc, true_all), rms_errors(acc, true_all @ best_offset(acc, true_all))
+        accumulated = dict(zip(("e_pos_m", "e_ori_rad", "aligned_e_pos_m", "aligned_e_ori_rad"), (*a, *b)))
     motion = [g.se3_log(np.linalg.inv(t[:-1]) @ t[1:]) for t in true]
     metrics = {"task": d.meta["task"], "mode": meta["mode"], "frames": int(len(est_all)), "e_pos_m": e_pos, "e_ori_rad": e_ori,
                "aligned_e_pos_m": a_pos, "aligned_e_ori_rad": a_ori, "offset": T.tolist(), "demos": per_demo,
+               "accumulated_motion": accumulated if starts.is_file() else None,
                "total_motion": {"translation_m": float(sum(np.linalg.norm(np.diff(t[:, :3, 3], axis=0), axis=1).sum() for t in true)),
                                 "rotation_rad": float(sum(np.linalg.norm(m[:, 3:], axis=1).sum() for m in motion))}}
     out = run / "eval"

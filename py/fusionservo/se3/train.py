@@ -8,6 +8,11 @@ to the preset's input size (area for RGB, nearest for depth and mask, ``K`` scal
 pixel corner). ``mode="supervised"`` is the control that needs labels: the squared error of each
 frame's predicted translation against the true ``cTo``'s plus 0.1 × that of its rotation matrix,
 nothing else (what the network can learn when the signal is not the question).
+``init="motion"`` (the default) trains the first ``init_epochs`` epochs with that same loss
+against poses that need no labels: each demonstration's pair motions solved on the seed's own
+losses and accumulated (:mod:`.relative_motion`, kept in ``RUN/motion_poses.npz``); then the
+mode's objective takes over. From one constant pose the seed's objective grows no rotation
+(``scripts/se3_free_poses.py``); from the accumulated motions it has the motion to refine.
 ``mode="self"`` uses the losses of :mod:`.objective` only; ``mode="semi"`` adds
 the benchmark loss (eq. 11) on the two end frames of each demonstration, whose world poses are
 taken as known (seed 002 §IV.B). A run folder holds ``se3.json`` (the resolved config and what
@@ -33,7 +38,7 @@ import torch
 
 from .. import geometry as g
 from .._folders import check_replaceable, clear_stale_writes, output_lock
-from .._io import read_json, write_text_atomic
+from .._io import read_json, write_bytes_atomic, write_text_atomic
 from ..data.demos import Demonstrations, load_demos
 from ..learn.run_folder import RunError, load_pt, save_atomic
 from .lie import se3_exp
@@ -45,8 +50,9 @@ from .presets import PRESETS
 FORMAT_VERSION = 1
 META = "se3.json"
 MODES = ("self", "semi", "supervised")
+INITS = ("motion", "none")
 DEFAULTS = {"demos": None, "out": None, "mode": "self", "preset": "cpu", "seed": 0, "bench_weight": 10.0, "head": "twist",
-            "warp_depth": "completed", "max_gap": 1,
+            "warp_depth": "completed", "max_gap": 1, "init": "motion", "init_epochs": 10, "init_steps": 300,
             "weights": asdict(LossWeights()), **PRESETS["cpu"]}
 RUNTIME = ("resume", "progress")
 
@@ -76,6 +82,11 @@ def resolve(config: Mapping) -> dict:
         raise ValueError(f"input_size {h}×{w} must be divisible by 2^levels = {2 ** cfg['levels']}")
     if not (cfg["epochs"] >= 1 and cfg["batch_size"] >= 1 and cfg["lr"] > 0):
         raise ValueError("epochs and batch_size must be ≥ 1 and lr > 0")
+    if cfg["init"] not in INITS:
+        raise ValueError(f"init must be 'motion' (start from the accumulated pair motions) or 'none', got {cfg['init']!r}")
+    for key, least in (("init_epochs", 0), ("init_steps", 1)):
+        if isinstance(cfg[key], bool) or not isinstance(cfg[key], int) or cfg[key] < least:
+            raise ValueError(f"{key} must be an integer ≥ {least}, got {cfg[key]!r}")
     if isinstance(cfg["max_gap"], bool) or not isinstance(cfg["max_gap"], int) or cfg["max_gap"] < 1:
         raise ValueError(f"max_gap (frames between a pair's two frames, at most) must be an integer ≥ 1, got {cfg['max_gap']!r}")
     return cfg
@@ -119,10 +130,34 @@ def _batch(frames: list[dict], rows: np.ndarray) -> tuple[torch.Tensor, torch.Te
     return pick("rgb"), pick("depth"), pick("mask")
 
 
-def _true_poses(frames: list[dict], rows: np.ndarray) -> torch.Tensor:
-    """``(B, 2, 4, 4)`` true ``cTo`` of both frames of each pair (the supervised control only)."""
-    return torch.tensor(np.stack([np.linalg.inv(frames[k]["g_wc"]) @ frames[k]["wTo"][[t, t1]] for k, t, t1 in rows]),
-                        dtype=torch.float32)
+def true_poses(frames: list[dict]) -> list[np.ndarray]:
+    """Each demonstration's true ``cTo`` ``(N, 4, 4)`` (the supervised control and evaluation only)."""
+    return [np.linalg.inv(f["g_wc"]) @ f["wTo"] for f in frames]
+
+
+def _pair_poses(poses: list[np.ndarray], rows: np.ndarray) -> torch.Tensor:
+    """``(B, 2, 4, 4)`` poses of both frames of each pair ``(demo, t, t')``."""
+    return torch.tensor(np.stack([poses[k][[t, t1]] for k, t, t1 in rows]), dtype=torch.float32)
+
+
+def motion_targets(run: Path, frames: list[dict], K: np.ndarray, steps: int, progress: bool) -> list[np.ndarray]:
+    """``init="motion"``'s targets: every demonstration's poses from its accumulated pair motions
+    (:func:`.relative_motion.motion_poses`, ``steps`` Adam steps per consecutive pair), computed
+    once and kept in ``RUN/motion_poses.npz``."""
+    from tqdm import tqdm
+
+    from .relative_motion import motion_poses
+
+    path = run / "motion_poses.npz"
+    if path.is_file():
+        with np.load(path) as z:
+            return [z[f"demo_{k}"] for k in range(len(frames))]
+    out = [motion_poses(f["rgb"], f["depth"], f["mask"], K, f["g_wc"], steps=steps, refine_steps=max(1, steps // 3))
+           for f in tqdm(frames, desc="pair motions", unit="demo", disable=not progress, leave=False)]
+    buf = io.BytesIO()
+    np.savez(buf, **{f"demo_{k}": p for k, p in enumerate(out)})
+    write_bytes_atomic(path, buf.getvalue())
+    return out
 
 
 def supervised_loss(model: PoseUNet, rgb: torch.Tensor, depth: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
@@ -188,6 +223,9 @@ def _fit(cfg: dict, run: Path, demos: Demonstrations, state: dict | None, progre
     opt = torch.optim.Adam(model.parameters(), cfg["lr"])
     weights = LossWeights(**cfg["weights"])
     ends = _ends(frames) if cfg["mode"] == "semi" else None
+    targets = true_poses(frames) if cfg["mode"] == "supervised" else None
+    if targets is None and cfg["init"] == "motion" and cfg["init_epochs"]:
+        targets = motion_targets(run, frames, K, cfg["init_steps"], progress)
     history, start = [], 0
     if state is not None:
         model.load_state_dict(state["model"])
@@ -205,8 +243,8 @@ def _fit(cfg: dict, run: Path, demos: Demonstrations, state: dict | None, progre
         for a in tqdm(steps, desc=f"se3 epoch {epoch + 1}/{cfg['epochs']}", unit="batch", disable=not progress, leave=False):
             rows = pairs[order[a : a + cfg["batch_size"]]]
             rgb, depth, mask = _batch(frames, rows)
-            if cfg["mode"] == "supervised":
-                loss = supervised_loss(model, rgb, depth, _true_poses(frames, rows))
+            if cfg["mode"] == "supervised" or (targets is not None and epoch < cfg["init_epochs"]):
+                loss = supervised_loss(model, rgb, depth, _pair_poses(targets, rows))
                 parts = {"supervised": float(loss.detach()), "total": float(loss.detach())}
             else:
                 loss, parts = siamese_loss(model, rgb, depth, mask, Kt, weights, cfg["warp_depth"])
@@ -229,12 +267,14 @@ def _fit(cfg: dict, run: Path, demos: Demonstrations, state: dict | None, progre
 
 
 def _write_metrics(run: Path, history: list[dict]) -> None:
-    keys = ["epoch", "total"] + [k for k in history[0] if k not in ("epoch", "time", "total")] + ["time"]
+    # An init="motion" run's first epochs have other terms than its later ones: every column, blank where absent.
+    terms = dict.fromkeys(k for h in history for k in h if k not in ("epoch", "time", "total"))
+    keys = ["epoch", "total", *terms, "time"]
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(keys)
     for h in history:
-        w.writerow([h["epoch"]] + [f"{h[k]:.6g}" for k in keys[1:]])
+        w.writerow([h["epoch"]] + [f"{h[k]:.6g}" if k in h else "" for k in keys[1:]])
     write_text_atomic(run / "metrics.csv", buf.getvalue())
 
 
