@@ -247,9 +247,26 @@ fn draw(scene: &MeshScene, camera: &Camera, w_t_c: &Mat4, out: Pixels<'_>, bands
     let mid = h / 2;
     let (top, bottom) = out.split_at(mid * w);
     rayon::join(
-        || draw_band(scene, camera, &view, 0..mid, top, band),
-        || BAND.with_borrow_mut(|b| draw_band(scene, camera, &view, mid..h, bottom, b)),
+        || band_for_cpu(scene, camera, &view, 0..mid, top, band),
+        || BAND.with_borrow_mut(|b| band_for_cpu(scene, camera, &view, mid..h, bottom, b)),
     );
+}
+
+/// [`draw_band`] compiled for the CPU it runs on, as [`draw_for_cpu`]: the bands' closures run
+/// on rayon's threads, outside `draw_v3`, and do not inherit its instruction set.
+fn band_for_cpu(scene: &MeshScene, camera: &Camera, view: &Projected<'_>, rows: Range<usize>, out: Pixels<'_>, band: &mut Band) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("bmi2") {
+        // SAFETY: the features `band_v3` is compiled for were detected on this CPU.
+        return unsafe { band_v3(scene, camera, view, rows, out, band) };
+    }
+    draw_band(scene, camera, view, rows, out, band)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,bmi1,bmi2,lzcnt,popcnt")]
+fn band_v3(scene: &MeshScene, camera: &Camera, view: &Projected<'_>, rows: Range<usize>, out: Pixels<'_>, band: &mut Band) {
+    draw_band(scene, camera, view, rows, out, band)
 }
 
 /// Rasterizes and shades the rows `rows` of a view into the buffers of those rows.
@@ -384,17 +401,23 @@ fn inverse_depth_plane(camera: &Camera, p: &[Vec3; 3]) -> Option<[f64; 3]> {
 fn shading_setup(camera: &Camera, p: &[Vec3; 3], t: [[f64; 2]; 3], pix: [[f64; 3]; 3], light: Option<(Vec3, f64)>) -> Setup {
     let shade = light.map_or(1.0, |(l, ambient)| ambient + (1.0 - ambient) * (p[1] - p[0]).cross(&(p[2] - p[0])).normalize().dot(&l).abs());
     if !(pix[0][0].is_nan() || pix[1][0].is_nan() || pix[2][0].is_nan()) {
-        // The planes through (u, v, value) of the three vertices, sharing one determinant.
+        // The planes through (u, v, value) of the three vertices, sharing one determinant, for
+        // 1/Z, s/Z and t/Z side by side (lanes of one SIMD register each: 2 divisions, not 6).
         let (du, dv) = ([pix[1][0] - pix[0][0], pix[2][0] - pix[0][0]], [pix[1][1] - pix[0][1], pix[2][1] - pix[0][1]]);
         let det = du[0] * dv[1] - du[1] * dv[0];
-        let plane = |f: [f64; 3]| {
-            let (d1, d2) = (f[1] - f[0], f[2] - f[0]);
-            let (a, b) = ((d1 * dv[1] - d2 * dv[0]) / det, (du[0] * d2 - du[1] * d1) / det);
-            [a, b, f[0] - a * pix[0][0] - b * pix[0][1]]
-        };
         let w = [pix[0][2], pix[1][2], pix[2][2]];
-        let g = [plane([t[0][0] * w[0], t[1][0] * w[1], t[2][0] * w[2]]), plane([t[0][1] * w[0], t[1][1] * w[1], t[2][1] * w[2]])];
-        return Setup { q: plane(w), g, shade: shade as f32 };
+        let f = [
+            [w[0], t[0][0] * w[0], t[0][1] * w[0], 0.0],
+            [w[1], t[1][0] * w[1], t[1][1] * w[1], 0.0],
+            [w[2], t[2][0] * w[2], t[2][1] * w[2], 0.0],
+        ];
+        let (mut a, mut b, mut c) = ([0.0; 4], [0.0; 4], [0.0; 4]);
+        for k in 0..4 {
+            let (d1, d2) = (f[1][k] - f[0][k], f[2][k] - f[0][k]);
+            (a[k], b[k]) = ((d1 * dv[1] - d2 * dv[0]) / det, (du[0] * d2 - du[1] * d1) / det);
+            c[k] = f[0][k] - a[k] * pix[0][0] - b[k] * pix[0][1];
+        }
+        return Setup { q: [a[0], b[0], c[0]], g: [[a[1], b[1], c[1]], [a[2], b[2], c[2]]], shade: shade as f32 };
     }
     // Rows of B⁻¹ = (P1×P2, P2×P0, P0×P1) / det B.
     let rows = [p[1].cross(&p[2]), p[2].cross(&p[0]), p[0].cross(&p[1])];
