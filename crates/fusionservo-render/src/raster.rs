@@ -280,7 +280,8 @@ fn draw_band(scene: &MeshScene, camera: &Camera, view: &Projected<'_>, rows: Ran
     // bits: the nearest has the largest) above the global index of its triangle (objects' triangles
     // in order), so one integer max is the z-test; 0 where nothing is drawn.
     nearest.clear();
-    nearest.resize(w * rows.len(), 0);
+    // A row and a pixel past the band's last, for `cover`'s 2×2 step.
+    nearest.resize(w * (rows.len() + 1) + 1, 0);
     for (oi, object) in scene.objects().iter().enumerate() {
         let (pts, pix) = (&points[first_vertex[oi]..first_vertex[oi + 1]], &pixels[first_vertex[oi]..first_vertex[oi + 1]]);
         for (ti, tri) in object.mesh.triangles().iter().enumerate() {
@@ -323,7 +324,7 @@ fn draw_band(scene: &MeshScene, camera: &Camera, view: &Projected<'_>, rows: Ran
                 *s = setups.len() as u32;
                 let [a, b, c] = [tri[0] as usize, tri[1] as usize, tri[2] as usize];
                 let (v, t, pix) = (&points[first_vertex[oi]..], object.mesh.texcoords(), &pixels[first_vertex[oi]..]);
-                setups.push(shading_setup(camera, &[v[a], v[b], v[c]], [t[a], t[b], t[c]], [pix[a], pix[b], pix[c]], light));
+                setups.push(shading_setup(camera, || [v[a], v[b], v[c]], [t[a], t[b], t[c]], [pix[a], pix[b], pix[c]], light));
             }
         }
     }
@@ -398,8 +399,18 @@ fn inverse_depth_plane(camera: &Camera, p: &[Vec3; 3]) -> Option<[f64; 3]> {
 /// seen at pixel `p` are `λ = Z·B⁻¹K⁻¹p`, so its texture coordinate is `Z·(T·B⁻¹K⁻¹)p` with `T`
 /// the 2×3 matrix of the vertices' texture coordinates, and `Σλ = 1` gives `1/Z = (1ᵀB⁻¹K⁻¹)p`.
 #[inline(always)]
-fn shading_setup(camera: &Camera, p: &[Vec3; 3], t: [[f64; 2]; 3], pix: [[f64; 3]; 3], light: Option<(Vec3, f64)>) -> Setup {
-    let shade = light.map_or(1.0, |(l, ambient)| ambient + (1.0 - ambient) * (p[1] - p[0]).cross(&(p[2] - p[0])).normalize().dot(&l).abs());
+fn shading_setup(
+    camera: &Camera,
+    points: impl Fn() -> [Vec3; 3],
+    t: [[f64; 2]; 3],
+    pix: [[f64; 3]; 3],
+    light: Option<(Vec3, f64)>,
+) -> Setup {
+    // The camera-frame vertices, read only where needed (a light, a clipped triangle).
+    let shade = light.map_or(1.0, |(l, ambient)| {
+        let p = points();
+        ambient + (1.0 - ambient) * (p[1] - p[0]).cross(&(p[2] - p[0])).normalize().dot(&l).abs()
+    });
     if !(pix[0][0].is_nan() || pix[1][0].is_nan() || pix[2][0].is_nan()) {
         // The planes through (u, v, value) of the three vertices, sharing one determinant, for
         // 1/Z, s/Z and t/Z side by side (lanes of one SIMD register each: 2 divisions, not 6).
@@ -420,6 +431,7 @@ fn shading_setup(camera: &Camera, p: &[Vec3; 3], t: [[f64; 2]; 3], pix: [[f64; 3
         return Setup { q: [a[0], b[0], c[0]], g: [[a[1], b[1], c[1]], [a[2], b[2], c[2]]], shade: shade as f32 };
     }
     // Rows of B⁻¹ = (P1×P2, P2×P0, P0×P1) / det B.
+    let p = points();
     let rows = [p[1].cross(&p[2]), p[2].cross(&p[0]), p[0].cross(&p[1])];
     let det = p[0].dot(&rows[0]);
     let ki = camera.k_inv();
@@ -468,7 +480,6 @@ fn cover<const N: usize>(
     if area == 0.0 {
         return;
     }
-    let Some(q) = plane() else { return };
     // Edge i: E(x, y) = A·x + B·y + C > 0 inside (counter-clockwise in the area's sign); a pixel
     // centre on an edge counts for top-left edges only, so two triangles sharing it do not both:
     // the test is E ≥ 0 there and E ≥ the least positive f64 (E > 0) elsewhere, one comparison.
@@ -478,9 +489,45 @@ fn cover<const N: usize>(
     for (i, edge) in edges.iter_mut().enumerate() {
         let (a, b) = (polygon[i], polygon[next(i)]);
         let (dx, dy) = (sign * (b[0] - a[0]), sign * (b[1] - a[1]));
-        let top_left = dy > 0.0 || (dy == 0.0 && dx < 0.0);
+        let top_left = (dy > 0.0) | ((dy == 0.0) & (dx < 0.0));
         *edge = ([-dy, dx, dy * a[0] - dx * a[1]], if top_left { 0.0 } else { f64::from_bits(1) });
     }
+    if x1 - x0 <= 1 && y1 - y0 <= 1 {
+        // A box of at most 2×2 pixel centres (most triangles of a fine mesh): one step of four
+        // lanes, the same products as the loop below. Lanes past `x1` or `y1` are outside: their
+        // max with 0 leaves `nearest` (padded past the band's last row) as it was.
+        let (fx0, fy0) = (f64::from(x0 as i32), f64::from(y0 as i32));
+        let (fx, fy) = ([fx0, fx0 + 1.0, fx0, fx0 + 1.0], [fy0, fy0, fy0 + 1.0, fy0 + 1.0]);
+        // All lanes' tests as comparisons of f64 lanes (bitwise `&`: no branches), one SIMD
+        // register each.
+        let (fx1, fy1) = (f64::from(x1 as i32), f64::from(y1 as i32));
+        let mut inside = [false; 4];
+        for l in 0..4 {
+            inside[l] = (fx[l] <= fx1) & (fy[l] <= fy1);
+        }
+        for (e, bound) in &edges {
+            for l in 0..4 {
+                inside[l] &= e[0] * fx[l] + (e[1] * fy[l] + e[2]) >= *bound;
+            }
+        }
+        if inside == [false; 4] {
+            return; // no plane asked for
+        }
+        let Some(q) = plane() else { return };
+        let i = (y0 - rows.start) * w + x0;
+        let mut old = [0; 4];
+        (old[0], old[1], old[2], old[3]) = (nearest[i], nearest[i + 1], nearest[i + w], nearest[i + w + 1]);
+        let mut new = [0; 4];
+        for l in 0..4 {
+            let inv_z = q[0] * fx[l] + (q[1] * fy[l] + q[2]);
+            // The packed values have their top bit clear (positive f32 bits): signed max = unsigned.
+            let packed = (u64::from((inv_z as f32).to_bits()) << 32 | u64::from(index)) as i64;
+            new[l] = (old[l] as i64).max(if inside[l] & (inv_z > 0.0) { packed } else { 0 }) as u64;
+        }
+        (nearest[i], nearest[i + 1], nearest[i + w], nearest[i + w + 1]) = (new[0], new[1], new[2], new[3]);
+        return;
+    }
+    let Some(q) = plane() else { return };
     for y in y0..=y1 {
         let fy = f64::from(y as i32);
         let row = (y - rows.start) * w;
