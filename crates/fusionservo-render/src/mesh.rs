@@ -17,9 +17,10 @@ pub struct Texture {
     rgb: Vec<u8>,
     width: usize,
     height: usize,
-    /// The texels as f32 RGB0 (one SIMD register each) with one more column and row repeating
-    /// the last ones, so that every bilinear sample reads a 2×2 block without edge branches.
-    padded: Vec<Vec4>,
+    /// The texels as RGB0 bytes in a `u32` (a quarter of f32 RGB0's cache footprint: a 741×500
+    /// texture is 1.5 MB, not 6 MB) with one more column and row repeating the last ones, so
+    /// that every bilinear sample reads a 2×2 block without edge branches.
+    padded: Vec<u32>,
 }
 
 impl Texture {
@@ -33,7 +34,7 @@ impl Texture {
             )));
         }
         let mut padded = Vec::with_capacity((width + 1) * (height + 1));
-        let texel = |t: &[u8]| Vec4::new(f32::from(t[0]), f32::from(t[1]), f32::from(t[2]), 0.0);
+        let texel = |t: &[u8]| u32::from_le_bytes([t[0], t[1], t[2], 0]);
         for y in 0..=height {
             let row = &rgb[y.min(height - 1) * width * 3..][..width * 3];
             padded.extend(row.chunks_exact(3).map(texel));
@@ -68,8 +69,30 @@ impl Texture {
         let stride = self.width + 1;
         let i = y0 * stride + x0;
         let (top, bottom) = (&self.padded[i..i + 2], &self.padded[i + stride..i + stride + 2]);
-        top[0].lerp(top[1], fx).lerp(bottom[0].lerp(bottom[1], fx), fy)
+        texel(top[0]).lerp(texel(top[1]), fx).lerp(texel(bottom[0]).lerp(texel(bottom[1]), fx), fy)
     }
+}
+
+/// An RGB0 texel's bytes as f32 (exact: the same values as texels stored as f32), in four SSE2
+/// instructions where the compiler makes a conversion and an insertion of each channel.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn texel(t: u32) -> Vec4 {
+    use std::arch::x86_64::{_mm_cvtepi32_ps, _mm_cvtsi32_si128, _mm_setzero_si128, _mm_unpacklo_epi16, _mm_unpacklo_epi8};
+    // SAFETY: SSE2 is part of x86-64, so every x86-64 CPU has these instructions.
+    unsafe {
+        let zero = _mm_setzero_si128();
+        let words = _mm_unpacklo_epi8(_mm_cvtsi32_si128(t as i32), zero);
+        Vec4::from(_mm_cvtepi32_ps(_mm_unpacklo_epi16(words, zero)))
+    }
+}
+
+/// An RGB0 texel's bytes as f32.
+#[cfg(not(target_arch = "x86_64"))]
+#[inline(always)]
+fn texel(t: u32) -> Vec4 {
+    let b = t.to_le_bytes();
+    Vec4::new(f32::from(b[0]), f32::from(b[1]), f32::from(b[2]), 0.0)
 }
 
 /// A triangle mesh in its own frame: vertex positions (metres), per-vertex texture coordinates
