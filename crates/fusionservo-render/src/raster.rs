@@ -242,7 +242,7 @@ fn draw(scene: &MeshScene, camera: &Camera, w_t_c: &Mat4, out: Pixels<'_>, bands
     let light = scene.light().map(|l| (rotation(&c_t_w) * l.direction_world, l.ambient));
     let view = Projected { points, pixels, first_vertex, first_triangle, light };
     if bands < 2 || h < 2 * MIN_BAND_ROWS {
-        return draw_band(scene, camera, &view, 0..h, out, band);
+        return band_for_cpu(scene, camera, &view, 0..h, out, band);
     }
     let mid = h / 2;
     let (top, bottom) = out.split_at(mid * w);
@@ -260,18 +260,26 @@ fn band_for_cpu(scene: &MeshScene, camera: &Camera, view: &Projected<'_>, rows: 
         // SAFETY: the features `band_v3` is compiled for were detected on this CPU.
         return unsafe { band_v3(scene, camera, view, rows, out, band) };
     }
-    draw_band(scene, camera, view, rows, out, band)
+    draw_band::<false>(scene, camera, view, rows, out, band)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,bmi1,bmi2,lzcnt,popcnt")]
 fn band_v3(scene: &MeshScene, camera: &Camera, view: &Projected<'_>, rows: Range<usize>, out: Pixels<'_>, band: &mut Band) {
-    draw_band(scene, camera, view, rows, out, band)
+    draw_band::<true>(scene, camera, view, rows, out, band)
 }
 
-/// Rasterizes and shades the rows `rows` of a view into the buffers of those rows.
+/// Rasterizes and shades the rows `rows` of a view into the buffers of those rows; `V3`: compiled
+/// into [`band_v3`], which runs only where the CPU has AVX2.
 #[inline(always)]
-fn draw_band(scene: &MeshScene, camera: &Camera, view: &Projected<'_>, rows: Range<usize>, out: Pixels<'_>, band: &mut Band) {
+fn draw_band<const V3: bool>(
+    scene: &MeshScene,
+    camera: &Camera,
+    view: &Projected<'_>,
+    rows: Range<usize>,
+    out: Pixels<'_>,
+    band: &mut Band,
+) {
     let Band { nearest, slot, setups } = band;
     let Pixels { rgb, mut depth, mut mask } = out;
     let Projected { points, pixels, first_vertex, first_triangle, light } = *view;
@@ -292,18 +300,18 @@ fn draw_band(scene: &MeshScene, camera: &Camera, view: &Projected<'_>, rows: Ran
             let p = || [pts[a], pts[b], pts[c]];
             if !(pa[0].is_nan() || pb[0].is_nan() || pc[0].is_nan()) {
                 let corners = [[pa[0], pa[1]], [pb[0], pb[1]], [pc[0], pc[1]]];
-                cover(w, &rows, &corners, || screen_plane(&[pa, pb, pc]), index, nearest);
+                cover::<3, V3>(w, &rows, &corners, || screen_plane(&[pa, pb, pc]), index, nearest);
                 continue;
             }
             let mut clipped = [Vec3::zeros(); 4];
             match clip_near(p(), scene.near(), &mut clipped) {
                 3 => {
                     let polygon = [0, 1, 2].map(|k| camera.project(&clipped[k]));
-                    cover(w, &rows, &polygon, || inverse_depth_plane(camera, &p()), index, nearest);
+                    cover::<3, V3>(w, &rows, &polygon, || inverse_depth_plane(camera, &p()), index, nearest);
                 }
                 4 => {
                     let polygon = [0, 1, 2, 3].map(|k| camera.project(&clipped[k]));
-                    cover(w, &rows, &polygon, || inverse_depth_plane(camera, &p()), index, nearest);
+                    cover::<4, V3>(w, &rows, &polygon, || inverse_depth_plane(camera, &p()), index, nearest);
                 }
                 _ => {}
             }
@@ -449,7 +457,7 @@ fn shading_setup(
 /// covers, marking each it wins with `index`. `plane` (the 1/Z plane, `None` when degenerate) is
 /// asked for only when some pixel centre is in the bounding box.
 #[inline(always)]
-fn cover<const N: usize>(
+fn cover<const N: usize, const V3: bool>(
     w: usize,
     rows: &Range<usize>,
     polygon: &[[f64; 2]; N],
@@ -497,10 +505,16 @@ fn cover<const N: usize>(
         // lanes, the same products as the loop below. Lanes past `x1` or `y1` are outside: their
         // max with 0 leaves `nearest` (padded past the band's last row) as it was.
         let (fx0, fy0) = (f64::from(x0 as i32), f64::from(y0 as i32));
+        let (fx1, fy1) = (f64::from(x1 as i32), f64::from(y1 as i32));
+        let i = (y0 - rows.start) * w + x0;
+        #[cfg(target_arch = "x86_64")]
+        if V3 {
+            // SAFETY: `V3` code runs only in `band_v3`, where AVX2 was detected.
+            return unsafe { quad_v3(&edges, [fx0, fy0, fx1, fy1], plane, index, &mut nearest[i..i + w + 2], w) };
+        }
         let (fx, fy) = ([fx0, fx0 + 1.0, fx0, fx0 + 1.0], [fy0, fy0, fy0 + 1.0, fy0 + 1.0]);
         // All lanes' tests as comparisons of f64 lanes (bitwise `&`: no branches), one SIMD
         // register each.
-        let (fx1, fy1) = (f64::from(x1 as i32), f64::from(y1 as i32));
         let mut inside = [false; 4];
         for l in 0..4 {
             inside[l] = (fx[l] <= fx1) & (fy[l] <= fy1);
@@ -514,7 +528,6 @@ fn cover<const N: usize>(
             return; // no plane asked for
         }
         let Some(q) = plane() else { return };
-        let i = (y0 - rows.start) * w + x0;
         let mut old = [0; 4];
         (old[0], old[1], old[2], old[3]) = (nearest[i], nearest[i + 1], nearest[i + w], nearest[i + w + 1]);
         let mut new = [0; 4];
@@ -551,6 +564,54 @@ fn cover<const N: usize>(
             let i = row + x;
             nearest[i] = nearest[i].max(if inside && inv_z > 0.0 { packed } else { 0 });
         }
+    }
+}
+
+/// [`cover`]'s step over a box of at most 2×2 pixel centres in AVX2 intrinsics: the same IEEE
+/// operations lane for lane as its portable code (products and sums in the same order, no fused
+/// multiply-add, f64 to f32 rounded to nearest), so the same bits, in about a third of the
+/// instructions the compiler makes of that code. `box_` is `(x0, y0, x1, y1)` of the centres;
+/// `block` starts at pixel `(x0, y0)` and holds the next row's two pixels.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn quad_v3<const N: usize>(
+    edges: &[([f64; 3], f64); N],
+    box_: [f64; 4],
+    plane: impl FnOnce() -> Option<[f64; 3]>,
+    index: u32,
+    block: &mut [u64],
+    w: usize,
+) {
+    use std::arch::x86_64::*;
+    let [fx0, fy0, fx1, fy1] = box_;
+    let fx = _mm256_add_pd(_mm256_set1_pd(fx0), _mm256_setr_pd(0.0, 1.0, 0.0, 1.0));
+    let fy = _mm256_add_pd(_mm256_set1_pd(fy0), _mm256_setr_pd(0.0, 0.0, 1.0, 1.0));
+    let mut inside =
+        _mm256_and_pd(_mm256_cmp_pd::<_CMP_LE_OQ>(fx, _mm256_set1_pd(fx1)), _mm256_cmp_pd::<_CMP_LE_OQ>(fy, _mm256_set1_pd(fy1)));
+    for (e, bound) in edges {
+        let row = _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(e[1]), fy), _mm256_set1_pd(e[2]));
+        let v = _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(e[0]), fx), row);
+        inside = _mm256_and_pd(inside, _mm256_cmp_pd::<_CMP_GE_OQ>(v, _mm256_set1_pd(*bound)));
+    }
+    if _mm256_movemask_pd(inside) == 0 {
+        return; // no plane asked for
+    }
+    let Some(q) = plane() else { return };
+    let row = _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(q[1]), fy), _mm256_set1_pd(q[2]));
+    let inv_z = _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(q[0]), fx), row);
+    let won = _mm256_castpd_si256(_mm256_and_pd(inside, _mm256_cmp_pd::<_CMP_GT_OQ>(inv_z, _mm256_setzero_pd())));
+    let bits = _mm256_cvtepu32_epi64(_mm_castps_si128(_mm256_cvtpd_ps(inv_z)));
+    let packed = _mm256_and_si256(_mm256_or_si256(_mm256_slli_epi64::<32>(bits), _mm256_set1_epi64x(i64::from(index))), won);
+    assert!(block.len() >= w + 2);
+    let p = block.as_mut_ptr();
+    // SAFETY: `block` holds pixels 0, 1, w and w + 1 (asserted); unaligned loads and stores.
+    unsafe {
+        let old = _mm256_set_m128i(_mm_loadu_si128(p.add(w).cast()), _mm_loadu_si128(p.cast()));
+        // Top bits clear (positive f32 bits): the signed comparison orders them as unsigned.
+        let new = _mm256_blendv_epi8(old, packed, _mm256_cmpgt_epi64(packed, old));
+        _mm_storeu_si128(p.cast(), _mm256_castsi256_si128(new));
+        _mm_storeu_si128(p.add(w).cast(), _mm256_extracti128_si256::<1>(new));
     }
 }
 
