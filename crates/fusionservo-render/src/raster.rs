@@ -35,14 +35,14 @@ pub struct Frame {
     pub mask: Vec<u16>,
 }
 
-/// What the shading pass needs of a visible triangle.
+/// What the shading pass needs of a visible triangle: lanes 0, 1 and 2 the planes of 1/Z, s/Z
+/// and t/Z (texture coordinate `(s, t)`), each `value = a·u + b·v + c` at pixel `(u, v)`, side by
+/// side so that a pixel evaluates the three in one SIMD register; `c[3]` the triangle's Lambert
+/// factor (1 without a light). Planes in f64 for the depth.
 struct Setup {
-    /// `1/Z = q·p` at pixel `p = (u, v, 1)`: the ray–plane intersection, in f64 for the depth.
-    q: [f64; 3],
-    /// Texture coordinate `= Z·(g₀·p, g₁·p)` at pixel `p = (u, v, 1)`.
-    g: [[f64; 3]; 2],
-    /// Lambert factor of the triangle (1 without a light).
-    shade: f32,
+    a: [f64; 4],
+    b: [f64; 4],
+    c: [f64; 4],
 }
 
 /// Renders the view of `scene` from camera pose `w_t_c` (OpenCV frame) into a new frame.
@@ -356,8 +356,12 @@ fn draw_band<const V3: bool>(
             let object = &scene.objects()[oi];
             let setup = &setups[slot[v as usize] as usize];
             let p = [f64::from(x as i32), fy, 1.0];
-            let z = 1.0 / dot(setup.q, p);
-            let colour = object.mesh.texture().sample(z * dot(setup.g[0], p), z * dot(setup.g[1], p)) * setup.shade;
+            let mut planes = [0.0; 4];
+            for l in 0..4 {
+                planes[l] = setup.a[l] * p[0] + setup.b[l] * p[1] + setup.c[l]; // lane 3 unused
+            }
+            let z = 1.0 / planes[0];
+            let colour = object.mesh.texture().sample(z * planes[1], z * planes[2]) * (setup.c[3] as f32);
             rgb[i * 3..i * 3 + 3].copy_from_slice(&to_bytes(colour));
             if let Some(d) = depth.as_deref_mut() {
                 d[i] = z as f32;
@@ -436,7 +440,8 @@ fn shading_setup(
             (a[k], b[k]) = ((d1 * dv[1] - d2 * dv[0]) / det, (du[0] * d2 - du[1] * d1) / det);
             c[k] = f[0][k] - a[k] * pix[0][0] - b[k] * pix[0][1];
         }
-        return Setup { q: [a[0], b[0], c[0]], g: [[a[1], b[1], c[1]], [a[2], b[2], c[2]]], shade: shade as f32 };
+        c[3] = f64::from(shade as f32);
+        return Setup { a, b, c };
     }
     // Rows of B⁻¹ = (P1×P2, P2×P0, P0×P1) / det B.
     let p = points();
@@ -448,8 +453,8 @@ fn shading_setup(
         let row = ((w[0] * rows[0] + w[1] * rows[1] + w[2] * rows[2]) / det).transpose() * ki;
         [row[0], row[1], row[2]]
     };
-    let g = [map([t[0][0], t[1][0], t[2][0]]), map([t[0][1], t[1][1], t[2][1]])];
-    Setup { q: map([1.0; 3]), g, shade: shade as f32 }
+    let [q, gs, gt] = [map([1.0; 3]), map([t[0][0], t[1][0], t[2][0]]), map([t[0][1], t[1][1], t[2][1]])];
+    Setup { a: [q[0], gs[0], gt[0], 0.0], b: [q[1], gs[1], gt[1], 0.0], c: [q[2], gs[2], gt[2], f64::from(shade as f32)] }
 }
 
 /// Z-tests the pixels of rows `rows` (of a `w`-pixel-wide view; `nearest` holds those rows) whose
@@ -634,8 +639,4 @@ fn clip_near(p: [Vec3; 3], near: f64, out: &mut [Vec3; 4]) -> usize {
         }
     }
     count
-}
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
