@@ -357,8 +357,8 @@ fn draw_band<const V3: bool>(
             let setup = &setups[slot[v as usize] as usize];
             let p = [f64::from(x as i32), fy, 1.0];
             let mut planes = [0.0; 4];
-            for l in 0..4 {
-                planes[l] = setup.a[l] * p[0] + setup.b[l] * p[1] + setup.c[l]; // lane 3 unused
+            for (l, plane) in planes.iter_mut().enumerate() {
+                *plane = setup.a[l] * p[0] + setup.b[l] * p[1] + setup.c[l]; // lane 3 unused
             }
             let z = 1.0 / planes[0];
             let colour = object.mesh.texture().sample(z * planes[1], z * planes[2]) * (setup.c[3] as f32);
