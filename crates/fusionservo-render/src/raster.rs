@@ -300,7 +300,13 @@ fn draw_band<const V3: bool>(
             let p = || [pts[a], pts[b], pts[c]];
             if !(pa[0].is_nan() || pb[0].is_nan() || pc[0].is_nan()) {
                 let corners = [[pa[0], pa[1]], [pb[0], pb[1]], [pc[0], pc[1]]];
-                cover::<3, V3>(w, &rows, &corners, || screen_plane(&[pa, pb, pc]), index, nearest);
+                let plane = move || screen_plane(&[pa, pb, pc]);
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: `V3` code runs only in `band_v3`, where AVX2 was detected.
+                if V3 && unsafe { cover3_v3(w, &rows, &corners, plane, index, nearest) } {
+                    continue;
+                }
+                cover::<3, V3>(w, &rows, &corners, plane, index, nearest);
                 continue;
             }
             let mut clipped = [Vec3::zeros(); 4];
@@ -570,6 +576,77 @@ fn cover<const N: usize, const V3: bool>(
             nearest[i] = nearest[i].max(if inside && inv_z > 0.0 { packed } else { 0 });
         }
     }
+}
+
+/// [`cover`] of an unclipped triangle in AVX2 intrinsics, its box, area and edges computed for
+/// the three vertices or edges side by side: the same IEEE operations in the same order as
+/// `cover`'s scalar code, so the same bits. `false`, with nothing done, for a box of more than
+/// 2×2 pixel centres (rare in a fine mesh; [`cover`] draws it).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn cover3_v3(
+    w: usize,
+    rows: &Range<usize>,
+    p: &[[f64; 2]; 3],
+    plane: impl FnOnce() -> Option<[f64; 3]>,
+    index: u32,
+    nearest: &mut [u64],
+) -> bool {
+    use std::arch::x86_64::*;
+    let lanes = |v: __m256d| -> [f64; 4] {
+        // SAFETY: a __m256d is four f64.
+        unsafe { std::mem::transmute(v) }
+    };
+    // (x, y) of the vertices: the box as in `cover` (`min(a, b)` is MINPD(b, a)).
+    let (a, b, c) = (_mm_setr_pd(p[0][0], p[0][1]), _mm_setr_pd(p[1][0], p[1][1]), _mm_setr_pd(p[2][0], p[2][1]));
+    let (lo, hi) = (_mm_min_pd(c, _mm_min_pd(b, a)), _mm_max_pd(c, _mm_max_pd(b, a)));
+    let (top, bottom, right) = (rows.start as f64, (rows.end - 1) as f64, (w - 1) as f64);
+    let seen = _mm_and_pd(_mm_cmp_pd::<_CMP_GE_OQ>(hi, _mm_setr_pd(0.0, top)), _mm_cmp_pd::<_CMP_LE_OQ>(lo, _mm_setr_pd(right, bottom)));
+    if _mm_movemask_pd(seen) != 3 {
+        return true;
+    }
+    // The first and last pixel centres in the box and this band (`first_at_or_above` is the
+    // ceiling of a value ≥ 0 here; the last, ≥ 0, truncates as `as i32` does).
+    let first = _mm_ceil_pd(_mm_max_pd(lo, _mm_setr_pd(0.0, top)));
+    let last = _mm_round_pd::<{ _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC }>(_mm_min_pd(hi, _mm_setr_pd(right, bottom)));
+    if _mm_movemask_pd(_mm_cmp_pd::<_CMP_GT_OQ>(first, last)) != 0 {
+        return true;
+    }
+    if _mm_movemask_pd(_mm_cmp_pd::<_CMP_GT_OQ>(_mm_sub_pd(last, first), _mm_set1_pd(1.0))) != 0 {
+        return false;
+    }
+    // Edge k from vertex k to vertex k + 1 (lane 3 repeats edge 0).
+    let xs = _mm256_setr_pd(p[0][0], p[1][0], p[2][0], p[0][0]);
+    let ys = _mm256_setr_pd(p[0][1], p[1][1], p[2][1], p[0][1]);
+    let (xn, yn) = (_mm256_permute4x64_pd::<0b01_00_10_01>(xs), _mm256_permute4x64_pd::<0b01_00_10_01>(ys));
+    let t = lanes(_mm256_sub_pd(_mm256_mul_pd(xs, yn), _mm256_mul_pd(ys, xn)));
+    let area = 0.0 + t[0] + t[1] + t[2];
+    if area == 0.0 {
+        return true;
+    }
+    let sign = _mm256_set1_pd(if area > 0.0 { 1.0 } else { -1.0 });
+    let (dx, dy) = (_mm256_mul_pd(sign, _mm256_sub_pd(xn, xs)), _mm256_mul_pd(sign, _mm256_sub_pd(yn, ys)));
+    let zero = _mm256_setzero_pd();
+    let top_left = _mm256_or_pd(
+        _mm256_cmp_pd::<_CMP_GT_OQ>(dy, zero),
+        _mm256_and_pd(_mm256_cmp_pd::<_CMP_EQ_OQ>(dy, zero), _mm256_cmp_pd::<_CMP_LT_OQ>(dx, zero)),
+    );
+    let ea = lanes(_mm256_xor_pd(dy, _mm256_set1_pd(-0.0)));
+    let (eb, ec) = (lanes(dx), lanes(_mm256_sub_pd(_mm256_mul_pd(dy, xs), _mm256_mul_pd(dx, ys))));
+    let bound = lanes(_mm256_andnot_pd(top_left, _mm256_set1_pd(f64::from_bits(1))));
+    let edges = [([ea[0], eb[0], ec[0]], bound[0]), ([ea[1], eb[1], ec[1]], bound[1]), ([ea[2], eb[2], ec[2]], bound[2])];
+    let [fx0, fy0]: [f64; 2] = {
+        // SAFETY: a __m128d is two f64.
+        unsafe { std::mem::transmute(first) }
+    };
+    let [fx1, fy1]: [f64; 2] = {
+        // SAFETY: as above.
+        unsafe { std::mem::transmute(last) }
+    };
+    let i = (fy0 as usize - rows.start) * w + fx0 as usize;
+    quad_v3(&edges, [fx0, fy0, fx1, fy1], plane, index, &mut nearest[i..i + w + 2], w);
+    true
 }
 
 /// [`cover`]'s step over a box of at most 2×2 pixel centres in AVX2 intrinsics: the same IEEE
