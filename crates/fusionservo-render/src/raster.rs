@@ -338,7 +338,7 @@ fn draw_band<const V3: bool>(
                 *s = setups.len() as u32;
                 let [a, b, c] = [tri[0] as usize, tri[1] as usize, tri[2] as usize];
                 let (v, t, pix) = (&points[first_vertex[oi]..], object.mesh.texcoords(), &pixels[first_vertex[oi]..]);
-                setups.push(shading_setup(camera, || [v[a], v[b], v[c]], [t[a], t[b], t[c]], [pix[a], pix[b], pix[c]], light));
+                setups.push(shading_setup::<V3>(camera, || [v[a], v[b], v[c]], [t[a], t[b], t[c]], [pix[a], pix[b], pix[c]], light));
             }
         }
     }
@@ -393,6 +393,31 @@ fn screen_plane(p: &[[f64; 3]; 3]) -> Option<[f64; 3]> {
     Some([a, b, p[0][2] - a * p[0][0] - b * p[0][1]])
 }
 
+/// [`shading_setup`]'s planes of an unclipped triangle in AVX2 intrinsics: the same IEEE
+/// operations lane for lane as its portable code, so the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn planes_v3(t: [[f64; 2]; 3], pix: [[f64; 3]; 3], shade: f64) -> Setup {
+    use std::arch::x86_64::*;
+    let lanes = |v: __m256d| -> [f64; 4] {
+        // SAFETY: a __m256d is four f64.
+        unsafe { std::mem::transmute(v) }
+    };
+    let (du, dv) = ([pix[1][0] - pix[0][0], pix[2][0] - pix[0][0]], [pix[1][1] - pix[0][1], pix[2][1] - pix[0][1]]);
+    let det = _mm256_set1_pd(du[0] * dv[1] - du[1] * dv[0]);
+    // (w, s·w, t·w, 0) of each vertex, w = 1/Z (1·w = w and 0·w = 0 exactly: w > 0).
+    let f = |k: usize| _mm256_mul_pd(_mm256_setr_pd(1.0, t[k][0], t[k][1], 0.0), _mm256_set1_pd(pix[k][2]));
+    let (f0, f1, f2) = (f(0), f(1), f(2));
+    let (d1, d2) = (_mm256_sub_pd(f1, f0), _mm256_sub_pd(f2, f0));
+    let a = _mm256_div_pd(_mm256_sub_pd(_mm256_mul_pd(d1, _mm256_set1_pd(dv[1])), _mm256_mul_pd(d2, _mm256_set1_pd(dv[0]))), det);
+    let b = _mm256_div_pd(_mm256_sub_pd(_mm256_mul_pd(_mm256_set1_pd(du[0]), d2), _mm256_mul_pd(_mm256_set1_pd(du[1]), d1)), det);
+    let c = _mm256_sub_pd(_mm256_sub_pd(f0, _mm256_mul_pd(a, _mm256_set1_pd(pix[0][0]))), _mm256_mul_pd(b, _mm256_set1_pd(pix[0][1])));
+    let mut c = lanes(c);
+    c[3] = f64::from(shade as f32);
+    Setup { a: lanes(a), b: lanes(b), c }
+}
+
 /// `q` with `1/Z = q·(u, v, 1)` on the triangle's plane (module docs), from its camera-frame
 /// vertices (a triangle clipped at the near plane), or `None` for a degenerate triangle or one
 /// whose plane passes through the camera centre (seen edge-on).
@@ -417,7 +442,7 @@ fn inverse_depth_plane(camera: &Camera, p: &[Vec3; 3]) -> Option<[f64; 3]> {
 /// seen at pixel `p` are `λ = Z·B⁻¹K⁻¹p`, so its texture coordinate is `Z·(T·B⁻¹K⁻¹)p` with `T`
 /// the 2×3 matrix of the vertices' texture coordinates, and `Σλ = 1` gives `1/Z = (1ᵀB⁻¹K⁻¹)p`.
 #[inline(always)]
-fn shading_setup(
+fn shading_setup<const V3: bool>(
     camera: &Camera,
     points: impl Fn() -> [Vec3; 3],
     t: [[f64; 2]; 3],
@@ -430,6 +455,11 @@ fn shading_setup(
         ambient + (1.0 - ambient) * (p[1] - p[0]).cross(&(p[2] - p[0])).normalize().dot(&l).abs()
     });
     if !(pix[0][0].is_nan() || pix[1][0].is_nan() || pix[2][0].is_nan()) {
+        #[cfg(target_arch = "x86_64")]
+        if V3 {
+            // SAFETY: `V3` code runs only in `band_v3`, where AVX2 was detected.
+            return unsafe { planes_v3(t, pix, shade) };
+        }
         // The planes through (u, v, value) of the three vertices, sharing one determinant, for
         // 1/Z, s/Z and t/Z side by side (lanes of one SIMD register each: 2 divisions, not 6).
         let (du, dv) = ([pix[1][0] - pix[0][0], pix[2][0] - pix[0][0]], [pix[1][1] - pix[0][1], pix[2][1] - pix[0][1]]);
@@ -644,7 +674,10 @@ fn cover3_v3(
         // SAFETY: as above.
         unsafe { std::mem::transmute(last) }
     };
-    let i = (fy0 as usize - rows.start) * w + fx0 as usize;
+    // The integers exactly, in one conversion (a saturating `as usize` per value costs several).
+    let ints = _mm_cvttpd_epi32(first);
+    let (x0, y0) = (_mm_cvtsi128_si32(ints) as usize, _mm_extract_epi32::<1>(ints) as usize);
+    let i = (y0 - rows.start) * w + x0;
     quad_v3(&edges, [fx0, fy0, fx1, fy1], plane, index, &mut nearest[i..i + w + 2], w);
     true
 }
