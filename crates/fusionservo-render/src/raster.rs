@@ -39,6 +39,7 @@ pub struct Frame {
 /// and t/Z (texture coordinate `(s, t)`), each `value = a·u + b·v + c` at pixel `(u, v)`, side by
 /// side so that a pixel evaluates the three in one SIMD register; `c[3]` the triangle's Lambert
 /// factor (1 without a light). Planes in f64 for the depth.
+#[derive(Clone)]
 struct Setup {
     a: [f64; 4],
     b: [f64; 4],
@@ -191,7 +192,7 @@ struct Scratch {
 #[derive(Default)]
 struct Band {
     nearest: Vec<u64>,
-    slot: Vec<u32>,
+    shown: Vec<bool>,
     setups: Vec<Setup>,
 }
 
@@ -280,7 +281,7 @@ fn draw_band<const V3: bool>(
     out: Pixels<'_>,
     band: &mut Band,
 ) {
-    let Band { nearest, slot, setups } = band;
+    let Band { nearest, shown, setups } = band;
     let Pixels { rgb, mut depth, mut mask } = out;
     let Projected { points, pixels, first_vertex, first_triangle, light } = *view;
     let w = camera.width();
@@ -323,22 +324,25 @@ fn draw_band<const V3: bool>(
             }
         }
     }
-    // Shading: one setup per visible triangle (those some pixel shows, marked first), in
-    // triangle order, so that the pixel loop below reads its setup without a branch.
-    slot.clear();
-    slot.resize(first_triangle[first_triangle.len() - 1] as usize, u32::MAX);
+    // Shading: one setup per visible triangle (those some pixel shows, marked first), at the
+    // triangle's global index, so that the pixel loop below reads its setup without a branch or
+    // an indirection. Entries of triangles no pixel shows are left as they were: never read.
+    let n_triangles = first_triangle[first_triangle.len() - 1] as usize;
+    shown.clear();
+    shown.resize(n_triangles, false);
     for &n in nearest.iter().filter(|&&n| n != 0) {
-        slot[n as u32 as usize] = 0;
+        shown[n as u32 as usize] = true;
     }
-    setups.clear();
+    if setups.len() < n_triangles {
+        setups.resize(n_triangles, Setup { a: [0.0; 4], b: [0.0; 4], c: [0.0; 4] });
+    }
     for (oi, object) in scene.objects().iter().enumerate() {
         let tris = first_triangle[oi] as usize..first_triangle[oi + 1] as usize;
-        for (tri, s) in object.mesh.triangles().iter().zip(&mut slot[tris]) {
-            if *s == 0 {
-                *s = setups.len() as u32;
+        for ((tri, &seen), setup) in object.mesh.triangles().iter().zip(&shown[tris.clone()]).zip(&mut setups[tris]) {
+            if seen {
                 let [a, b, c] = [tri[0] as usize, tri[1] as usize, tri[2] as usize];
                 let (v, t, pix) = (&points[first_vertex[oi]..], object.mesh.texcoords(), &pixels[first_vertex[oi]..]);
-                setups.push(shading_setup::<V3>(camera, || [v[a], v[b], v[c]], [t[a], t[b], t[c]], [pix[a], pix[b], pix[c]], light));
+                *setup = shading_setup::<V3>(camera, || [v[a], v[b], v[c]], [t[a], t[b], t[c]], [pix[a], pix[b], pix[c]], light);
             }
         }
     }
@@ -360,7 +364,7 @@ fn draw_band<const V3: bool>(
             let v = nearest[i] as u32; // the low half: the triangle
             let oi = if first_triangle.len() == 2 { 0 } else { first_triangle.partition_point(|&f| f <= v) - 1 };
             let object = &scene.objects()[oi];
-            let setup = &setups[slot[v as usize] as usize];
+            let setup = &setups[v as usize];
             let p = [f64::from(x as i32), fy, 1.0];
             let mut planes = [0.0; 4];
             for (l, plane) in planes.iter_mut().enumerate() {
