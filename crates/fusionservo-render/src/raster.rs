@@ -615,7 +615,7 @@ fn cover<const N: usize, const V3: bool>(
 /// [`cover`] of an unclipped triangle in AVX2 intrinsics, its box, area and edges computed for
 /// the three vertices or edges side by side: the same IEEE operations in the same order as
 /// `cover`'s scalar code, so the same bits. `false`, with nothing done, for a box of more than
-/// 2×2 pixel centres (rare in a fine mesh; [`cover`] draws it).
+/// 4×8 pixel centres (rare in a fine mesh; [`cover`] draws it).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 #[inline]
@@ -647,7 +647,9 @@ fn cover3_v3(
     if _mm_movemask_pd(_mm_cmp_pd::<_CMP_GT_OQ>(first, last)) != 0 {
         return true;
     }
-    if _mm_movemask_pd(_mm_cmp_pd::<_CMP_GT_OQ>(_mm_sub_pd(last, first), _mm_set1_pd(1.0))) != 0 {
+    let span = _mm_sub_pd(last, first);
+    let quad = _mm_movemask_pd(_mm_cmp_pd::<_CMP_GT_OQ>(span, _mm_set1_pd(1.0))) == 0;
+    if !quad && _mm_movemask_pd(_mm_cmp_pd::<_CMP_GT_OQ>(span, _mm_setr_pd(3.0, 7.0))) != 0 {
         return false;
     }
     // Edge k from vertex k to vertex k + 1 (lane 3 repeats edge 0).
@@ -682,7 +684,46 @@ fn cover3_v3(
     let ints = _mm_cvttpd_epi32(first);
     let (x0, y0) = (_mm_cvtsi128_si32(ints) as usize, _mm_extract_epi32::<1>(ints) as usize);
     let i = (y0 - rows.start) * w + x0;
-    quad_v3(&edges, [fx0, fy0, fx1, fy1], plane, index, &mut nearest[i..i + w + 2], w);
+    if quad {
+        quad_v3(&edges, [fx0, fy0, fx1, fy1], plane, index, &mut nearest[i..i + w + 2], w);
+        return true;
+    }
+    // A box up to 4 centres wide and 8 high: a step of four lanes per row, as `cover`'s loop
+    // (the same products), its 1/Z plane asked for at the first row with a covered centre.
+    let fx = _mm256_add_pd(_mm256_set1_pd(fx0), _mm256_setr_pd(0.0, 1.0, 2.0, 3.0));
+    let in_box = _mm256_cmp_pd::<_CMP_LE_OQ>(fx, _mm256_set1_pd(fx1));
+    let (mut plane, mut q) = (Some(plane), [0.0; 3]);
+    let y1 = fy1 as i32 as usize;
+    for y in y0..=y1 {
+        let fy = _mm256_set1_pd(f64::from(y as i32));
+        let mut inside = in_box;
+        for (e, bound) in &edges {
+            let row = _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(e[1]), fy), _mm256_set1_pd(e[2]));
+            let v = _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(e[0]), fx), row);
+            inside = _mm256_and_pd(inside, _mm256_cmp_pd::<_CMP_GE_OQ>(v, _mm256_set1_pd(*bound)));
+        }
+        if _mm256_movemask_pd(inside) == 0 {
+            continue;
+        }
+        if let Some(plane) = plane.take() {
+            let Some(p) = plane() else { return true };
+            q = p;
+        }
+        let row = _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(q[1]), fy), _mm256_set1_pd(q[2]));
+        let inv_z = _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(q[0]), fx), row);
+        let won = _mm256_castpd_si256(_mm256_and_pd(inside, _mm256_cmp_pd::<_CMP_GT_OQ>(inv_z, _mm256_setzero_pd())));
+        let bits = _mm256_cvtepu32_epi64(_mm_castps_si128(_mm256_cvtpd_ps(inv_z)));
+        let packed = _mm256_and_si256(_mm256_or_si256(_mm256_slli_epi64::<32>(bits), _mm256_set1_epi64x(i64::from(index))), won);
+        let at = (y - rows.start) * w + x0;
+        let block = &mut nearest[at..at + 4];
+        let p = block.as_mut_ptr();
+        // SAFETY: `block` holds the four pixels; unaligned load and store.
+        unsafe {
+            let old = _mm256_loadu_si256(p.cast());
+            // Top bits clear (positive f32 bits): the signed comparison orders them as unsigned.
+            _mm256_storeu_si256(p.cast(), _mm256_blendv_epi8(old, packed, _mm256_cmpgt_epi64(packed, old)));
+        }
+    }
     true
 }
 

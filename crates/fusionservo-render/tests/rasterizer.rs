@@ -225,11 +225,13 @@ fn frames_are_deterministic_and_a_batch_equals_single_views() {
     }
 }
 
-/// The plane as a grid of triangles 1.5 px on a side, reaching past the image on every side, its
-/// edges off the pixel centres (a centre on a shared edge may round to neither triangle).
-fn fine_plane_mesh(rgb: Vec<u8>) -> Mesh {
-    let (us, vs): (Vec<f64>, Vec<f64>) =
-        ((0..=67).map(|i| -1.987 + 1.5 * i as f64).collect(), (0..=57).map(|j| -1.971 + 1.5 * j as f64).collect());
+/// The plane as a grid of triangles `side` px on a side, reaching past the image on every side,
+/// its edges off the pixel centres (a centre on a shared edge may round to neither triangle).
+fn fine_plane_mesh(rgb: Vec<u8>, side: f64) -> Mesh {
+    let grid = |n: usize, start: f64| {
+        (0..=((n as f64 + 4.0) / side).ceil() as usize).map(|i| start + side * i as f64).collect::<Vec<_>>()
+    };
+    let (us, vs) = (grid(W, -1.987), grid(H, -1.971));
     let (mut positions, mut texcoords, mut triangles) = (vec![], vec![], vec![]);
     for &v in &vs {
         for &u in &us {
@@ -250,19 +252,26 @@ fn fine_plane_mesh(rgb: Vec<u8>) -> Mesh {
 #[test]
 fn small_triangles_tile_the_view_to_its_last_pixel_in_bands_and_in_a_batch() {
     // Triangles whose boxes hold at most 2×2 pixel centres take the rasterizer's one-step path,
-    // which reads and writes past the box: the last row and column of each band included.
-    let scene = single(fine_plane_mesh(pattern(W, H)));
+    // up to 4×8 its four-lane rows, both reading and writing past the box: the last row and
+    // column of each band included.
+    for side in [1.5, 3.3] {
+        small_triangles_tile_the_view(side);
+    }
+}
+
+fn small_triangles_tile_the_view(side: f64) {
+    let scene = single(fine_plane_mesh(pattern(W, H), side));
     let n = W * H;
     let (mut rgb, mut depth, mut mask) = (vec![0u8; 2 * n * 3], vec![0f32; 2 * n], vec![0u16; 2 * n]);
     let poses = [reference_pose(), reference_pose()];
     render_batch(&scene, &camera(), &poses, &mut rgb, &mut depth, &mut mask).unwrap();
     let f = render(&scene, &camera(), &reference_pose()).unwrap();
-    assert!(f.mask.iter().all(|&m| m == 1), "{} pixels uncovered", f.mask.iter().filter(|&&m| m != 1).count());
+    assert!(f.mask.iter().all(|&m| m == 1), "{side} px: {} pixels uncovered", f.mask.iter().filter(|&&m| m != 1).count());
     let batched = Frame { rgb: rgb[..n * 3].to_vec(), depth: depth[..n].to_vec(), mask: mask[..n].to_vec() };
-    assert!(same(&f, &batched), "the banded view differs from the batched one");
+    assert!(same(&f, &batched), "{side} px: the banded view differs from the batched one");
     // The camera looks straight down from 0.75 m: every pixel's analytic depth is 0.75 m.
     for (i, d) in f.depth.iter().enumerate() {
-        assert!(((d - 0.75) / 0.75).abs() <= 1e-6, "pixel {i}: depth {d} against the analytic 0.75 m");
+        assert!(((d - 0.75) / 0.75).abs() <= 1e-6, "{side} px, pixel {i}: depth {d} against the analytic 0.75 m");
     }
 }
 
