@@ -71,6 +71,43 @@ impl Texture {
         let (top, bottom) = (&self.padded[i..i + 2], &self.padded[i + stride..i + stride + 2]);
         texel(top[0]).lerp(texel(top[1]), fx).lerp(texel(bottom[0]).lerp(texel(bottom[1]), fx), fy)
     }
+
+    /// [`Texture::sample`] in AVX2 intrinsics: both coordinates in one register, each row's two
+    /// texels widened and weighed in one, the same IEEE operations as `sample` (glam's
+    /// `a·(1 − s) + b·s`), so the same bits.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    pub(crate) fn sample_v3(&self, x: f64, y: f64) -> Vec4 {
+        use std::arch::x86_64::*;
+        // `min(max(v, 0), last)` as in `sample`: MAXPD(0, v), then MINPD(last, ·).
+        let last = _mm_setr_pd((self.width - 1) as f64, (self.height - 1) as f64);
+        let v = _mm_min_pd(last, _mm_max_pd(_mm_setzero_pd(), _mm_setr_pd(x, y)));
+        // `cell`: v − ½ rounded by the 1.5·2⁵² add; the integer's low bits, and itself as f64.
+        let magic = _mm_set1_pd(6_755_399_441_055_744.0);
+        let rounded = _mm_add_pd(_mm_sub_pd(v, _mm_set1_pd(0.5)), magic);
+        let cells = _mm_castpd_si128(rounded);
+        let low = |bits: i64| (bits as u64 & 0xffff_ffff) as usize;
+        let (x0, y0) = (low(_mm_cvtsi128_si64(cells)), low(_mm_extract_epi64::<1>(cells)));
+        let f = _mm_cvtpd_ps(_mm_sub_pd(v, _mm_sub_pd(rounded, magic))); // (fx, fy, 0, 0), f32
+        let stride = self.width + 1;
+        let i = y0 * stride + x0;
+        let (top, bottom) = (&self.padded[i..i + 2], &self.padded[i + stride..i + stride + 2]);
+        let pair = |t: &[u32]| {
+            let bytes = _mm_set_epi64x(0, (u64::from(t[1]) << 32 | u64::from(t[0])) as i64);
+            _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(bytes))
+        };
+        let (fx, fy) = (_mm_permute_ps::<0b00_00_00_00>(f), _mm_permute_ps::<0b01_01_01_01>(f));
+        let one = _mm_set1_ps(1.0);
+        // (1 − fx, fx) per lane half: texel 0 × (1 − fx) + texel 1 × fx.
+        let wx = _mm256_set_m128(fx, _mm_sub_ps(one, fx));
+        let row = |t: &[u32]| {
+            let p = _mm256_mul_ps(pair(t), wx);
+            _mm_add_ps(_mm256_castps256_ps128(p), _mm256_extractf128_ps::<1>(p))
+        };
+        let (t, b) = (row(top), row(bottom));
+        Vec4::from(_mm_add_ps(_mm_mul_ps(t, _mm_sub_ps(one, fy)), _mm_mul_ps(b, fy)))
+    }
 }
 
 /// An RGB0 texel's bytes as f32 (exact: the same values as texels stored as f32), in four SSE2

@@ -371,7 +371,13 @@ fn draw_band<const V3: bool>(
                 *plane = setup.a[l] * p[0] + setup.b[l] * p[1] + setup.c[l]; // lane 3 unused
             }
             let z = 1.0 / planes[0];
-            let colour = object.mesh.texture().sample(z * planes[1], z * planes[2]) * (setup.c[3] as f32);
+            let (texture, (s, t)) = (object.mesh.texture(), (z * planes[1], z * planes[2]));
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `V3` code runs only in `band_v3`, where AVX2 was detected.
+            let texel = if V3 { unsafe { texture.sample_v3(s, t) } } else { texture.sample(s, t) };
+            #[cfg(not(target_arch = "x86_64"))]
+            let texel = texture.sample(s, t);
+            let colour = texel * (setup.c[3] as f32);
             rgb[i * 3..i * 3 + 3].copy_from_slice(&to_bytes(colour));
             if let Some(d) = depth.as_deref_mut() {
                 d[i] = z as f32;
