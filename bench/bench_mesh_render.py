@@ -1,11 +1,11 @@
 """Benchmark: the RGB-D rasterizer against pybullet's TinyRenderer on the same mesh, same run.
 
-    python bench/bench_mesh_render.py [--size 227] [--triangles 20000] [--frames 200] [--repeat 3]
+    python bench/bench_mesh_render.py [--size 227] [--triangles 20000] [--frames 200] [--repeat 3] [--dump PATH]
 
 The scene is the Middlebury motorcycle's mesh (``rgbd:motorcycle``), its grid coarsened until
 it has at least ``--triangles`` triangles or fewer, seen through its left camera scaled to a
 ``size × size`` image, from ``frames`` poses a few centimetres around the left camera. Timed:
-(a) one frame per call (the servo loop's case, one thread), (b) all frames in one batched call
+(a) one frame per call (the servo loop's case: two bands of rows on two threads), (b) all frames in one batched call
 (both cores), (c) pybullet's TinyRenderer (``getCameraImage(..., renderer=ER_TINY_RENDERER)``,
 RGB + depth + segmentation, as ours gives) on the same vertices, texture coordinates and
 texture, when pybullet is installed (``pip install pybullet``: a benchmark dependency only);
@@ -77,6 +77,25 @@ def tiny_renderer(mesh_parts, K: np.ndarray, size: int, mats: np.ndarray):
     return run
 
 
+def dump(path: str, scene, cap, step: int, K: np.ndarray, mats: np.ndarray, size: int) -> None:
+    """The raw little-endian file of ``crates/fusionservo-render/examples/frames.rs``: six u64
+    counts (vertices, triangles, texture width and height, poses, image side), then f64 near, the
+    object's 4×4 pose, positions, texture coordinates, u32 triangles, the RGB texture, f64 K and
+    the 4×4 camera poses, all row-major."""
+    import struct
+
+    positions, texcoords, triangles = grid_mesh(cap.depth, cap.K_left, step, 0.05)
+    tex = np.ascontiguousarray(cap.left)
+    with open(path, "wb") as f:
+        f.write(struct.pack("<6Q", len(positions), len(triangles), tex.shape[1], tex.shape[0], len(mats), size))
+        f.write(struct.pack("<d", scene.near))
+        parts = [(scene.objects[0].pose, np.float64), (positions, np.float64), (texcoords, np.float64),
+                 (triangles, np.uint32), (tex, np.uint8), (K, np.float64), (mats, np.float64)]
+        for a, t in parts:
+            f.write(np.ascontiguousarray(a, t).tobytes())
+    print(f"{len(triangles)} triangles, {len(mats)} poses written to {path}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=227)
@@ -84,6 +103,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--loop-steps", type=int, default=300)
+    ap.add_argument("--dump", metavar="PATH", help="write the mesh, camera and poses as the raw file the Rust harness reads "
+                    "(cargo run --release -p fusionservo-render --example frames -- batch 200 --file PATH) and stop")
     args = ap.parse_args()
 
     cap = motorcycle_capture()
@@ -96,6 +117,9 @@ def main() -> None:
     rng = np.random.default_rng(0)
     mats = g.pose_to_matrix(scene.reference_pose) @ g.pose_to_matrix(rng.normal(0, [0.02, 0.02, 0.05, 0.01, 0.01, 0.02], (args.frames, 6)))
     flat = np.ascontiguousarray(mats.reshape(-1, 16))
+    if args.dump:
+        dump(args.dump, scene, cap, step, K, mats, args.size)
+        return
 
     def one_by_one():
         for row in flat:
