@@ -1,8 +1,9 @@
 //! A harness for measuring the rasterizer (cachegrind counts, timings): renders `frames` views of
 //! the criterion bench's 19,602-triangle height field at 227×227, or of a mesh dumped to a raw
-//! file (`--file PATH`: counts, near, pose, positions, texcoords, triangles, texture, K, poses;
-//! see `docs/benchmarks.md`), one view per call (`single`) or all in one batched call (`batch`),
-//! and with `--check` prints a checksum of the pixels.
+//! file (`--file PATH`: counts, near, pose, positions, texcoords, triangles, texture, K, poses,
+//! as `bench/bench_mesh_render.py --dump PATH` writes the benchmark's), one view per call
+//! (`single`) or all in one batched call (`batch`), and with `--check` prints a checksum of every
+//! output byte (equal checksums, equal frames).
 //!
 //!     cargo run --release -p fusionservo-render --example frames -- [single|batch] [frames] [--file PATH] [--check]
 
