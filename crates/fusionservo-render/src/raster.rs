@@ -35,14 +35,15 @@ pub struct Frame {
     pub mask: Vec<u16>,
 }
 
-/// What the shading pass needs of a visible triangle.
+/// What the shading pass needs of a visible triangle: lanes 0, 1 and 2 the planes of 1/Z, s/Z
+/// and t/Z (texture coordinate `(s, t)`), each `value = a·u + b·v + c` at pixel `(u, v)`, side by
+/// side so that a pixel evaluates the three in one SIMD register; `c[3]` the triangle's Lambert
+/// factor (1 without a light). Planes in f64 for the depth.
+#[derive(Clone)]
 struct Setup {
-    /// `1/Z = q·p` at pixel `p = (u, v, 1)`: the ray–plane intersection, in f64 for the depth.
-    q: [f64; 3],
-    /// Texture coordinate `= Z·(g₀·p, g₁·p)` at pixel `p = (u, v, 1)`.
-    g: [[f64; 3]; 2],
-    /// Lambert factor of the triangle (1 without a light).
-    shade: f32,
+    a: [f64; 4],
+    b: [f64; 4],
+    c: [f64; 4],
 }
 
 /// Renders the view of `scene` from camera pose `w_t_c` (OpenCV frame) into a new frame.
@@ -191,7 +192,7 @@ struct Scratch {
 #[derive(Default)]
 struct Band {
     nearest: Vec<u64>,
-    slot: Vec<u32>,
+    shown: Vec<bool>,
     setups: Vec<Setup>,
 }
 
@@ -242,20 +243,45 @@ fn draw(scene: &MeshScene, camera: &Camera, w_t_c: &Mat4, out: Pixels<'_>, bands
     let light = scene.light().map(|l| (rotation(&c_t_w) * l.direction_world, l.ambient));
     let view = Projected { points, pixels, first_vertex, first_triangle, light };
     if bands < 2 || h < 2 * MIN_BAND_ROWS {
-        return draw_band(scene, camera, &view, 0..h, out, band);
+        return band_for_cpu(scene, camera, &view, 0..h, out, band);
     }
     let mid = h / 2;
     let (top, bottom) = out.split_at(mid * w);
     rayon::join(
-        || draw_band(scene, camera, &view, 0..mid, top, band),
-        || BAND.with_borrow_mut(|b| draw_band(scene, camera, &view, mid..h, bottom, b)),
+        || band_for_cpu(scene, camera, &view, 0..mid, top, band),
+        || BAND.with_borrow_mut(|b| band_for_cpu(scene, camera, &view, mid..h, bottom, b)),
     );
 }
 
-/// Rasterizes and shades the rows `rows` of a view into the buffers of those rows.
+/// [`draw_band`] compiled for the CPU it runs on, as [`draw_for_cpu`]: the bands' closures run
+/// on rayon's threads, outside `draw_v3`, and do not inherit its instruction set.
+fn band_for_cpu(scene: &MeshScene, camera: &Camera, view: &Projected<'_>, rows: Range<usize>, out: Pixels<'_>, band: &mut Band) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("bmi2") {
+        // SAFETY: the features `band_v3` is compiled for were detected on this CPU.
+        return unsafe { band_v3(scene, camera, view, rows, out, band) };
+    }
+    draw_band::<false>(scene, camera, view, rows, out, band)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,bmi1,bmi2,lzcnt,popcnt")]
+fn band_v3(scene: &MeshScene, camera: &Camera, view: &Projected<'_>, rows: Range<usize>, out: Pixels<'_>, band: &mut Band) {
+    draw_band::<true>(scene, camera, view, rows, out, band)
+}
+
+/// Rasterizes and shades the rows `rows` of a view into the buffers of those rows; `V3`: compiled
+/// into [`band_v3`], which runs only where the CPU has AVX2.
 #[inline(always)]
-fn draw_band(scene: &MeshScene, camera: &Camera, view: &Projected<'_>, rows: Range<usize>, out: Pixels<'_>, band: &mut Band) {
-    let Band { nearest, slot, setups } = band;
+fn draw_band<const V3: bool>(
+    scene: &MeshScene,
+    camera: &Camera,
+    view: &Projected<'_>,
+    rows: Range<usize>,
+    out: Pixels<'_>,
+    band: &mut Band,
+) {
+    let Band { nearest, shown, setups } = band;
     let Pixels { rgb, mut depth, mut mask } = out;
     let Projected { points, pixels, first_vertex, first_triangle, light } = *view;
     let w = camera.width();
@@ -263,7 +289,8 @@ fn draw_band(scene: &MeshScene, camera: &Camera, view: &Projected<'_>, rows: Ran
     // bits: the nearest has the largest) above the global index of its triangle (objects' triangles
     // in order), so one integer max is the z-test; 0 where nothing is drawn.
     nearest.clear();
-    nearest.resize(w * rows.len(), 0);
+    // A row and a pixel past the band's last, for `cover`'s 2×2 step.
+    nearest.resize(w * (rows.len() + 1) + 1, 0);
     for (oi, object) in scene.objects().iter().enumerate() {
         let (pts, pix) = (&points[first_vertex[oi]..first_vertex[oi + 1]], &pixels[first_vertex[oi]..first_vertex[oi + 1]]);
         for (ti, tri) in object.mesh.triangles().iter().enumerate() {
@@ -274,39 +301,48 @@ fn draw_band(scene: &MeshScene, camera: &Camera, view: &Projected<'_>, rows: Ran
             let p = || [pts[a], pts[b], pts[c]];
             if !(pa[0].is_nan() || pb[0].is_nan() || pc[0].is_nan()) {
                 let corners = [[pa[0], pa[1]], [pb[0], pb[1]], [pc[0], pc[1]]];
-                cover(w, &rows, &corners, || screen_plane(&[pa, pb, pc]), index, nearest);
+                let plane = move || screen_plane(&[pa, pb, pc]);
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: `V3` code runs only in `band_v3`, where AVX2 was detected.
+                if V3 && unsafe { cover3_v3(w, &rows, &corners, plane, index, nearest) } {
+                    continue;
+                }
+                cover::<3, V3>(w, &rows, &corners, plane, index, nearest);
                 continue;
             }
             let mut clipped = [Vec3::zeros(); 4];
             match clip_near(p(), scene.near(), &mut clipped) {
                 3 => {
                     let polygon = [0, 1, 2].map(|k| camera.project(&clipped[k]));
-                    cover(w, &rows, &polygon, || inverse_depth_plane(camera, &p()), index, nearest);
+                    cover::<3, V3>(w, &rows, &polygon, || inverse_depth_plane(camera, &p()), index, nearest);
                 }
                 4 => {
                     let polygon = [0, 1, 2, 3].map(|k| camera.project(&clipped[k]));
-                    cover(w, &rows, &polygon, || inverse_depth_plane(camera, &p()), index, nearest);
+                    cover::<4, V3>(w, &rows, &polygon, || inverse_depth_plane(camera, &p()), index, nearest);
                 }
                 _ => {}
             }
         }
     }
-    // Shading: one setup per visible triangle (those some pixel shows, marked first), in
-    // triangle order, so that the pixel loop below reads its setup without a branch.
-    slot.clear();
-    slot.resize(first_triangle[first_triangle.len() - 1] as usize, u32::MAX);
+    // Shading: one setup per visible triangle (those some pixel shows, marked first), at the
+    // triangle's global index, so that the pixel loop below reads its setup without a branch or
+    // an indirection. Entries of triangles no pixel shows are left as they were: never read.
+    let n_triangles = first_triangle[first_triangle.len() - 1] as usize;
+    shown.clear();
+    shown.resize(n_triangles, false);
     for &n in nearest.iter().filter(|&&n| n != 0) {
-        slot[n as u32 as usize] = 0;
+        shown[n as u32 as usize] = true;
     }
-    setups.clear();
+    if setups.len() < n_triangles {
+        setups.resize(n_triangles, Setup { a: [0.0; 4], b: [0.0; 4], c: [0.0; 4] });
+    }
     for (oi, object) in scene.objects().iter().enumerate() {
         let tris = first_triangle[oi] as usize..first_triangle[oi + 1] as usize;
-        for (tri, s) in object.mesh.triangles().iter().zip(&mut slot[tris]) {
-            if *s == 0 {
-                *s = setups.len() as u32;
+        for ((tri, &seen), setup) in object.mesh.triangles().iter().zip(&shown[tris.clone()]).zip(&mut setups[tris]) {
+            if seen {
                 let [a, b, c] = [tri[0] as usize, tri[1] as usize, tri[2] as usize];
                 let (v, t, pix) = (&points[first_vertex[oi]..], object.mesh.texcoords(), &pixels[first_vertex[oi]..]);
-                setups.push(shading_setup(camera, &[v[a], v[b], v[c]], [t[a], t[b], t[c]], [pix[a], pix[b], pix[c]], light));
+                *setup = shading_setup::<V3>(camera, || [v[a], v[b], v[c]], [t[a], t[b], t[c]], [pix[a], pix[b], pix[c]], light);
             }
         }
     }
@@ -328,10 +364,20 @@ fn draw_band(scene: &MeshScene, camera: &Camera, view: &Projected<'_>, rows: Ran
             let v = nearest[i] as u32; // the low half: the triangle
             let oi = if first_triangle.len() == 2 { 0 } else { first_triangle.partition_point(|&f| f <= v) - 1 };
             let object = &scene.objects()[oi];
-            let setup = &setups[slot[v as usize] as usize];
+            let setup = &setups[v as usize];
             let p = [f64::from(x as i32), fy, 1.0];
-            let z = 1.0 / dot(setup.q, p);
-            let colour = object.mesh.texture().sample(z * dot(setup.g[0], p), z * dot(setup.g[1], p)) * setup.shade;
+            let mut planes = [0.0; 4];
+            for (l, plane) in planes.iter_mut().enumerate() {
+                *plane = setup.a[l] * p[0] + setup.b[l] * p[1] + setup.c[l]; // lane 3 unused
+            }
+            let z = 1.0 / planes[0];
+            let (texture, (s, t)) = (object.mesh.texture(), (z * planes[1], z * planes[2]));
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `V3` code runs only in `band_v3`, where AVX2 was detected.
+            let texel = if V3 { unsafe { texture.sample_v3(s, t) } } else { texture.sample(s, t) };
+            #[cfg(not(target_arch = "x86_64"))]
+            let texel = texture.sample(s, t);
+            let colour = texel * (setup.c[3] as f32);
             rgb[i * 3..i * 3 + 3].copy_from_slice(&to_bytes(colour));
             if let Some(d) = depth.as_deref_mut() {
                 d[i] = z as f32;
@@ -355,6 +401,31 @@ fn screen_plane(p: &[[f64; 3]; 3]) -> Option<[f64; 3]> {
     }
     let (a, b) = ((e1[2] * e2[1] - e2[2] * e1[1]) / det, (e1[0] * e2[2] - e2[0] * e1[2]) / det);
     Some([a, b, p[0][2] - a * p[0][0] - b * p[0][1]])
+}
+
+/// [`shading_setup`]'s planes of an unclipped triangle in AVX2 intrinsics: the same IEEE
+/// operations lane for lane as its portable code, so the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn planes_v3(t: [[f64; 2]; 3], pix: [[f64; 3]; 3], shade: f64) -> Setup {
+    use std::arch::x86_64::*;
+    let lanes = |v: __m256d| -> [f64; 4] {
+        // SAFETY: a __m256d is four f64.
+        unsafe { std::mem::transmute(v) }
+    };
+    let (du, dv) = ([pix[1][0] - pix[0][0], pix[2][0] - pix[0][0]], [pix[1][1] - pix[0][1], pix[2][1] - pix[0][1]]);
+    let det = _mm256_set1_pd(du[0] * dv[1] - du[1] * dv[0]);
+    // (w, s·w, t·w, 0) of each vertex, w = 1/Z (1·w = w and 0·w = 0 exactly: w > 0).
+    let f = |k: usize| _mm256_mul_pd(_mm256_setr_pd(1.0, t[k][0], t[k][1], 0.0), _mm256_set1_pd(pix[k][2]));
+    let (f0, f1, f2) = (f(0), f(1), f(2));
+    let (d1, d2) = (_mm256_sub_pd(f1, f0), _mm256_sub_pd(f2, f0));
+    let a = _mm256_div_pd(_mm256_sub_pd(_mm256_mul_pd(d1, _mm256_set1_pd(dv[1])), _mm256_mul_pd(d2, _mm256_set1_pd(dv[0]))), det);
+    let b = _mm256_div_pd(_mm256_sub_pd(_mm256_mul_pd(_mm256_set1_pd(du[0]), d2), _mm256_mul_pd(_mm256_set1_pd(du[1]), d1)), det);
+    let c = _mm256_sub_pd(_mm256_sub_pd(f0, _mm256_mul_pd(a, _mm256_set1_pd(pix[0][0]))), _mm256_mul_pd(b, _mm256_set1_pd(pix[0][1])));
+    let mut c = lanes(c);
+    c[3] = f64::from(shade as f32);
+    Setup { a: lanes(a), b: lanes(b), c }
 }
 
 /// `q` with `1/Z = q·(u, v, 1)` on the triangle's plane (module docs), from its camera-frame
@@ -381,22 +452,45 @@ fn inverse_depth_plane(camera: &Camera, p: &[Vec3; 3]) -> Option<[f64; 3]> {
 /// seen at pixel `p` are `λ = Z·B⁻¹K⁻¹p`, so its texture coordinate is `Z·(T·B⁻¹K⁻¹)p` with `T`
 /// the 2×3 matrix of the vertices' texture coordinates, and `Σλ = 1` gives `1/Z = (1ᵀB⁻¹K⁻¹)p`.
 #[inline(always)]
-fn shading_setup(camera: &Camera, p: &[Vec3; 3], t: [[f64; 2]; 3], pix: [[f64; 3]; 3], light: Option<(Vec3, f64)>) -> Setup {
-    let shade = light.map_or(1.0, |(l, ambient)| ambient + (1.0 - ambient) * (p[1] - p[0]).cross(&(p[2] - p[0])).normalize().dot(&l).abs());
+fn shading_setup<const V3: bool>(
+    camera: &Camera,
+    points: impl Fn() -> [Vec3; 3],
+    t: [[f64; 2]; 3],
+    pix: [[f64; 3]; 3],
+    light: Option<(Vec3, f64)>,
+) -> Setup {
+    // The camera-frame vertices, read only where needed (a light, a clipped triangle).
+    let shade = light.map_or(1.0, |(l, ambient)| {
+        let p = points();
+        ambient + (1.0 - ambient) * (p[1] - p[0]).cross(&(p[2] - p[0])).normalize().dot(&l).abs()
+    });
     if !(pix[0][0].is_nan() || pix[1][0].is_nan() || pix[2][0].is_nan()) {
-        // The planes through (u, v, value) of the three vertices, sharing one determinant.
+        #[cfg(target_arch = "x86_64")]
+        if V3 {
+            // SAFETY: `V3` code runs only in `band_v3`, where AVX2 was detected.
+            return unsafe { planes_v3(t, pix, shade) };
+        }
+        // The planes through (u, v, value) of the three vertices, sharing one determinant, for
+        // 1/Z, s/Z and t/Z side by side (lanes of one SIMD register each: 2 divisions, not 6).
         let (du, dv) = ([pix[1][0] - pix[0][0], pix[2][0] - pix[0][0]], [pix[1][1] - pix[0][1], pix[2][1] - pix[0][1]]);
         let det = du[0] * dv[1] - du[1] * dv[0];
-        let plane = |f: [f64; 3]| {
-            let (d1, d2) = (f[1] - f[0], f[2] - f[0]);
-            let (a, b) = ((d1 * dv[1] - d2 * dv[0]) / det, (du[0] * d2 - du[1] * d1) / det);
-            [a, b, f[0] - a * pix[0][0] - b * pix[0][1]]
-        };
         let w = [pix[0][2], pix[1][2], pix[2][2]];
-        let g = [plane([t[0][0] * w[0], t[1][0] * w[1], t[2][0] * w[2]]), plane([t[0][1] * w[0], t[1][1] * w[1], t[2][1] * w[2]])];
-        return Setup { q: plane(w), g, shade: shade as f32 };
+        let f = [
+            [w[0], t[0][0] * w[0], t[0][1] * w[0], 0.0],
+            [w[1], t[1][0] * w[1], t[1][1] * w[1], 0.0],
+            [w[2], t[2][0] * w[2], t[2][1] * w[2], 0.0],
+        ];
+        let (mut a, mut b, mut c) = ([0.0; 4], [0.0; 4], [0.0; 4]);
+        for k in 0..4 {
+            let (d1, d2) = (f[1][k] - f[0][k], f[2][k] - f[0][k]);
+            (a[k], b[k]) = ((d1 * dv[1] - d2 * dv[0]) / det, (du[0] * d2 - du[1] * d1) / det);
+            c[k] = f[0][k] - a[k] * pix[0][0] - b[k] * pix[0][1];
+        }
+        c[3] = f64::from(shade as f32);
+        return Setup { a, b, c };
     }
     // Rows of B⁻¹ = (P1×P2, P2×P0, P0×P1) / det B.
+    let p = points();
     let rows = [p[1].cross(&p[2]), p[2].cross(&p[0]), p[0].cross(&p[1])];
     let det = p[0].dot(&rows[0]);
     let ki = camera.k_inv();
@@ -405,8 +499,8 @@ fn shading_setup(camera: &Camera, p: &[Vec3; 3], t: [[f64; 2]; 3], pix: [[f64; 3
         let row = ((w[0] * rows[0] + w[1] * rows[1] + w[2] * rows[2]) / det).transpose() * ki;
         [row[0], row[1], row[2]]
     };
-    let g = [map([t[0][0], t[1][0], t[2][0]]), map([t[0][1], t[1][1], t[2][1]])];
-    Setup { q: map([1.0; 3]), g, shade: shade as f32 }
+    let [q, gs, gt] = [map([1.0; 3]), map([t[0][0], t[1][0], t[2][0]]), map([t[0][1], t[1][1], t[2][1]])];
+    Setup { a: [q[0], gs[0], gt[0], 0.0], b: [q[1], gs[1], gt[1], 0.0], c: [q[2], gs[2], gt[2], f64::from(shade as f32)] }
 }
 
 /// Z-tests the pixels of rows `rows` (of a `w`-pixel-wide view; `nearest` holds those rows) whose
@@ -414,7 +508,7 @@ fn shading_setup(camera: &Camera, p: &[Vec3; 3], t: [[f64; 2]; 3], pix: [[f64; 3
 /// covers, marking each it wins with `index`. `plane` (the 1/Z plane, `None` when degenerate) is
 /// asked for only when some pixel centre is in the bounding box.
 #[inline(always)]
-fn cover<const N: usize>(
+fn cover<const N: usize, const V3: bool>(
     w: usize,
     rows: &Range<usize>,
     polygon: &[[f64; 2]; N],
@@ -445,7 +539,6 @@ fn cover<const N: usize>(
     if area == 0.0 {
         return;
     }
-    let Some(q) = plane() else { return };
     // Edge i: E(x, y) = A·x + B·y + C > 0 inside (counter-clockwise in the area's sign); a pixel
     // centre on an edge counts for top-left edges only, so two triangles sharing it do not both:
     // the test is E ≥ 0 there and E ≥ the least positive f64 (E > 0) elsewhere, one comparison.
@@ -455,9 +548,50 @@ fn cover<const N: usize>(
     for (i, edge) in edges.iter_mut().enumerate() {
         let (a, b) = (polygon[i], polygon[next(i)]);
         let (dx, dy) = (sign * (b[0] - a[0]), sign * (b[1] - a[1]));
-        let top_left = dy > 0.0 || (dy == 0.0 && dx < 0.0);
+        let top_left = (dy > 0.0) | ((dy == 0.0) & (dx < 0.0));
         *edge = ([-dy, dx, dy * a[0] - dx * a[1]], if top_left { 0.0 } else { f64::from_bits(1) });
     }
+    if x1 - x0 <= 1 && y1 - y0 <= 1 {
+        // A box of at most 2×2 pixel centres (most triangles of a fine mesh): one step of four
+        // lanes, the same products as the loop below. Lanes past `x1` or `y1` are outside: their
+        // max with 0 leaves `nearest` (padded past the band's last row) as it was.
+        let (fx0, fy0) = (f64::from(x0 as i32), f64::from(y0 as i32));
+        let (fx1, fy1) = (f64::from(x1 as i32), f64::from(y1 as i32));
+        let i = (y0 - rows.start) * w + x0;
+        #[cfg(target_arch = "x86_64")]
+        if V3 {
+            // SAFETY: `V3` code runs only in `band_v3`, where AVX2 was detected.
+            return unsafe { quad_v3(&edges, [fx0, fy0, fx1, fy1], plane, index, &mut nearest[i..i + w + 2], w) };
+        }
+        let (fx, fy) = ([fx0, fx0 + 1.0, fx0, fx0 + 1.0], [fy0, fy0, fy0 + 1.0, fy0 + 1.0]);
+        // All lanes' tests as comparisons of f64 lanes (bitwise `&`: no branches), one SIMD
+        // register each.
+        let mut inside = [false; 4];
+        for l in 0..4 {
+            inside[l] = (fx[l] <= fx1) & (fy[l] <= fy1);
+        }
+        for (e, bound) in &edges {
+            for l in 0..4 {
+                inside[l] &= e[0] * fx[l] + (e[1] * fy[l] + e[2]) >= *bound;
+            }
+        }
+        if inside == [false; 4] {
+            return; // no plane asked for
+        }
+        let Some(q) = plane() else { return };
+        let mut old = [0; 4];
+        (old[0], old[1], old[2], old[3]) = (nearest[i], nearest[i + 1], nearest[i + w], nearest[i + w + 1]);
+        let mut new = [0; 4];
+        for l in 0..4 {
+            let inv_z = q[0] * fx[l] + (q[1] * fy[l] + q[2]);
+            // The packed values have their top bit clear (positive f32 bits): signed max = unsigned.
+            let packed = (u64::from((inv_z as f32).to_bits()) << 32 | u64::from(index)) as i64;
+            new[l] = (old[l] as i64).max(if inside[l] & (inv_z > 0.0) { packed } else { 0 }) as u64;
+        }
+        (nearest[i], nearest[i + 1], nearest[i + w], nearest[i + w + 1]) = (new[0], new[1], new[2], new[3]);
+        return;
+    }
+    let Some(q) = plane() else { return };
     for y in y0..=y1 {
         let fy = f64::from(y as i32);
         let row = (y - rows.start) * w;
@@ -484,6 +618,169 @@ fn cover<const N: usize>(
     }
 }
 
+/// [`cover`] of an unclipped triangle in AVX2 intrinsics, its box, area and edges computed for
+/// the three vertices or edges side by side: the same IEEE operations in the same order as
+/// `cover`'s scalar code, so the same bits. `false`, with nothing done, for a box of more than
+/// 4×8 pixel centres (rare in a fine mesh; [`cover`] draws it).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn cover3_v3(
+    w: usize,
+    rows: &Range<usize>,
+    p: &[[f64; 2]; 3],
+    plane: impl FnOnce() -> Option<[f64; 3]>,
+    index: u32,
+    nearest: &mut [u64],
+) -> bool {
+    use std::arch::x86_64::*;
+    let lanes = |v: __m256d| -> [f64; 4] {
+        // SAFETY: a __m256d is four f64.
+        unsafe { std::mem::transmute(v) }
+    };
+    // (x, y) of the vertices: the box as in `cover` (`min(a, b)` is MINPD(b, a)).
+    let (a, b, c) = (_mm_setr_pd(p[0][0], p[0][1]), _mm_setr_pd(p[1][0], p[1][1]), _mm_setr_pd(p[2][0], p[2][1]));
+    let (lo, hi) = (_mm_min_pd(c, _mm_min_pd(b, a)), _mm_max_pd(c, _mm_max_pd(b, a)));
+    let (top, bottom, right) = (rows.start as f64, (rows.end - 1) as f64, (w - 1) as f64);
+    let seen = _mm_and_pd(_mm_cmp_pd::<_CMP_GE_OQ>(hi, _mm_setr_pd(0.0, top)), _mm_cmp_pd::<_CMP_LE_OQ>(lo, _mm_setr_pd(right, bottom)));
+    if _mm_movemask_pd(seen) != 3 {
+        return true;
+    }
+    // The first and last pixel centres in the box and this band (`first_at_or_above` is the
+    // ceiling of a value ≥ 0 here; the last, ≥ 0, truncates as `as i32` does).
+    let first = _mm_ceil_pd(_mm_max_pd(lo, _mm_setr_pd(0.0, top)));
+    let last = _mm_round_pd::<{ _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC }>(_mm_min_pd(hi, _mm_setr_pd(right, bottom)));
+    if _mm_movemask_pd(_mm_cmp_pd::<_CMP_GT_OQ>(first, last)) != 0 {
+        return true;
+    }
+    let span = _mm_sub_pd(last, first);
+    let quad = _mm_movemask_pd(_mm_cmp_pd::<_CMP_GT_OQ>(span, _mm_set1_pd(1.0))) == 0;
+    if !quad && _mm_movemask_pd(_mm_cmp_pd::<_CMP_GT_OQ>(span, _mm_setr_pd(3.0, 7.0))) != 0 {
+        return false;
+    }
+    // Edge k from vertex k to vertex k + 1 (lane 3 repeats edge 0).
+    let xs = _mm256_setr_pd(p[0][0], p[1][0], p[2][0], p[0][0]);
+    let ys = _mm256_setr_pd(p[0][1], p[1][1], p[2][1], p[0][1]);
+    let (xn, yn) = (_mm256_permute4x64_pd::<0b01_00_10_01>(xs), _mm256_permute4x64_pd::<0b01_00_10_01>(ys));
+    let t = lanes(_mm256_sub_pd(_mm256_mul_pd(xs, yn), _mm256_mul_pd(ys, xn)));
+    let area = 0.0 + t[0] + t[1] + t[2];
+    if area == 0.0 {
+        return true;
+    }
+    let sign = _mm256_set1_pd(if area > 0.0 { 1.0 } else { -1.0 });
+    let (dx, dy) = (_mm256_mul_pd(sign, _mm256_sub_pd(xn, xs)), _mm256_mul_pd(sign, _mm256_sub_pd(yn, ys)));
+    let zero = _mm256_setzero_pd();
+    let top_left = _mm256_or_pd(
+        _mm256_cmp_pd::<_CMP_GT_OQ>(dy, zero),
+        _mm256_and_pd(_mm256_cmp_pd::<_CMP_EQ_OQ>(dy, zero), _mm256_cmp_pd::<_CMP_LT_OQ>(dx, zero)),
+    );
+    let ea = lanes(_mm256_xor_pd(dy, _mm256_set1_pd(-0.0)));
+    let (eb, ec) = (lanes(dx), lanes(_mm256_sub_pd(_mm256_mul_pd(dy, xs), _mm256_mul_pd(dx, ys))));
+    let bound = lanes(_mm256_andnot_pd(top_left, _mm256_set1_pd(f64::from_bits(1))));
+    let edges = [([ea[0], eb[0], ec[0]], bound[0]), ([ea[1], eb[1], ec[1]], bound[1]), ([ea[2], eb[2], ec[2]], bound[2])];
+    let [fx0, fy0]: [f64; 2] = {
+        // SAFETY: a __m128d is two f64.
+        unsafe { std::mem::transmute(first) }
+    };
+    let [fx1, fy1]: [f64; 2] = {
+        // SAFETY: as above.
+        unsafe { std::mem::transmute(last) }
+    };
+    // The integers exactly, in one conversion (a saturating `as usize` per value costs several).
+    let ints = _mm_cvttpd_epi32(first);
+    let (x0, y0) = (_mm_cvtsi128_si32(ints) as usize, _mm_extract_epi32::<1>(ints) as usize);
+    let i = (y0 - rows.start) * w + x0;
+    if quad {
+        quad_v3(&edges, [fx0, fy0, fx1, fy1], plane, index, &mut nearest[i..i + w + 2], w);
+        return true;
+    }
+    // A box up to 4 centres wide and 8 high: a step of four lanes per row, as `cover`'s loop
+    // (the same products), its 1/Z plane asked for at the first row with a covered centre.
+    let fx = _mm256_add_pd(_mm256_set1_pd(fx0), _mm256_setr_pd(0.0, 1.0, 2.0, 3.0));
+    let in_box = _mm256_cmp_pd::<_CMP_LE_OQ>(fx, _mm256_set1_pd(fx1));
+    let (mut plane, mut q) = (Some(plane), [0.0; 3]);
+    let y1 = fy1 as i32 as usize;
+    for y in y0..=y1 {
+        let fy = _mm256_set1_pd(f64::from(y as i32));
+        let mut inside = in_box;
+        for (e, bound) in &edges {
+            let row = _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(e[1]), fy), _mm256_set1_pd(e[2]));
+            let v = _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(e[0]), fx), row);
+            inside = _mm256_and_pd(inside, _mm256_cmp_pd::<_CMP_GE_OQ>(v, _mm256_set1_pd(*bound)));
+        }
+        if _mm256_movemask_pd(inside) == 0 {
+            continue;
+        }
+        if let Some(plane) = plane.take() {
+            let Some(p) = plane() else { return true };
+            q = p;
+        }
+        let row = _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(q[1]), fy), _mm256_set1_pd(q[2]));
+        let inv_z = _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(q[0]), fx), row);
+        let won = _mm256_castpd_si256(_mm256_and_pd(inside, _mm256_cmp_pd::<_CMP_GT_OQ>(inv_z, _mm256_setzero_pd())));
+        let bits = _mm256_cvtepu32_epi64(_mm_castps_si128(_mm256_cvtpd_ps(inv_z)));
+        let packed = _mm256_and_si256(_mm256_or_si256(_mm256_slli_epi64::<32>(bits), _mm256_set1_epi64x(i64::from(index))), won);
+        let at = (y - rows.start) * w + x0;
+        let block = &mut nearest[at..at + 4];
+        let p = block.as_mut_ptr();
+        // SAFETY: `block` holds the four pixels; unaligned load and store.
+        unsafe {
+            let old = _mm256_loadu_si256(p.cast());
+            // Top bits clear (positive f32 bits): the signed comparison orders them as unsigned.
+            _mm256_storeu_si256(p.cast(), _mm256_blendv_epi8(old, packed, _mm256_cmpgt_epi64(packed, old)));
+        }
+    }
+    true
+}
+
+/// [`cover`]'s step over a box of at most 2×2 pixel centres in AVX2 intrinsics: the same IEEE
+/// operations lane for lane as its portable code (products and sums in the same order, no fused
+/// multiply-add, f64 to f32 rounded to nearest), so the same bits, in about a third of the
+/// instructions the compiler makes of that code. `box_` is `(x0, y0, x1, y1)` of the centres;
+/// `block` starts at pixel `(x0, y0)` and holds the next row's two pixels.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn quad_v3<const N: usize>(
+    edges: &[([f64; 3], f64); N],
+    box_: [f64; 4],
+    plane: impl FnOnce() -> Option<[f64; 3]>,
+    index: u32,
+    block: &mut [u64],
+    w: usize,
+) {
+    use std::arch::x86_64::*;
+    let [fx0, fy0, fx1, fy1] = box_;
+    let fx = _mm256_add_pd(_mm256_set1_pd(fx0), _mm256_setr_pd(0.0, 1.0, 0.0, 1.0));
+    let fy = _mm256_add_pd(_mm256_set1_pd(fy0), _mm256_setr_pd(0.0, 0.0, 1.0, 1.0));
+    let mut inside =
+        _mm256_and_pd(_mm256_cmp_pd::<_CMP_LE_OQ>(fx, _mm256_set1_pd(fx1)), _mm256_cmp_pd::<_CMP_LE_OQ>(fy, _mm256_set1_pd(fy1)));
+    for (e, bound) in edges {
+        let row = _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(e[1]), fy), _mm256_set1_pd(e[2]));
+        let v = _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(e[0]), fx), row);
+        inside = _mm256_and_pd(inside, _mm256_cmp_pd::<_CMP_GE_OQ>(v, _mm256_set1_pd(*bound)));
+    }
+    if _mm256_movemask_pd(inside) == 0 {
+        return; // no plane asked for
+    }
+    let Some(q) = plane() else { return };
+    let row = _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(q[1]), fy), _mm256_set1_pd(q[2]));
+    let inv_z = _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(q[0]), fx), row);
+    let won = _mm256_castpd_si256(_mm256_and_pd(inside, _mm256_cmp_pd::<_CMP_GT_OQ>(inv_z, _mm256_setzero_pd())));
+    let bits = _mm256_cvtepu32_epi64(_mm_castps_si128(_mm256_cvtpd_ps(inv_z)));
+    let packed = _mm256_and_si256(_mm256_or_si256(_mm256_slli_epi64::<32>(bits), _mm256_set1_epi64x(i64::from(index))), won);
+    assert!(block.len() >= w + 2);
+    let p = block.as_mut_ptr();
+    // SAFETY: `block` holds pixels 0, 1, w and w + 1 (asserted); unaligned loads and stores.
+    unsafe {
+        let old = _mm256_set_m128i(_mm_loadu_si128(p.add(w).cast()), _mm_loadu_si128(p.cast()));
+        // Top bits clear (positive f32 bits): the signed comparison orders them as unsigned.
+        let new = _mm256_blendv_epi8(old, packed, _mm256_cmpgt_epi64(packed, old));
+        _mm_storeu_si128(p.cast(), _mm256_castsi256_si128(new));
+        _mm_storeu_si128(p.add(w).cast(), _mm256_extracti128_si256::<1>(new));
+    }
+}
+
 /// The part of triangle `p` with `Z ≥ near` (Sutherland–Hodgman against one plane): 0, 3 or 4
 /// vertices written to `out`, their count returned.
 #[inline(always)]
@@ -503,8 +800,4 @@ fn clip_near(p: [Vec3; 3], near: f64, out: &mut [Vec3; 4]) -> usize {
         }
     }
     count
-}
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
