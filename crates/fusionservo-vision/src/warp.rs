@@ -254,6 +254,9 @@ impl<'a> Sampler<'a> {
     fn render_row(&self, y: usize, line: &mut [u8], n: usize) {
         #[cfg(target_arch = "x86_64")]
         if sse2::supports(self.width, self.height) {
+            if avx2::available() {
+                return avx2::render_row(self, y, line, n);
+            }
             return sse2::render_row(self, y, line, n);
         }
         self.render_row_portable(y, line, n)
@@ -277,9 +280,9 @@ impl<'a> Sampler<'a> {
     }
 }
 
-/// Bytes of a row buffer for `n` pixels: whole blocks of four, plus the 8-byte stores' overhang.
+/// Bytes of a row buffer for `n` pixels: whole blocks of eight, plus the 16-byte stores' overhang.
 fn line_len(n: usize) -> usize {
-    3 * n.next_multiple_of(4) + 8
+    3 * n.next_multiple_of(8) + 16
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -386,6 +389,137 @@ mod sse2 {
                 line[3 * i..3 * i + 8].copy_from_slice(&six(a));
                 line[3 * i + 6..3 * i + 14].copy_from_slice(&six(c));
                 xv = _mm_add_ps(xv, ps(4.0));
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    //! `Sampler::render_row_portable` eight pixels at a time on AVX2, where the CPU has it
+    //! (detected at run time): the SSE2 kernel's `f32` operations lane for lane (no FMA), the
+    //! four neighbours fetched by gathers and blended channel by channel with the same integer
+    //! steps, so the same bytes.
+
+    use super::{blend, Sampler, BORDER_EPSILON, WEIGHT_ONE};
+    use std::arch::x86_64::*;
+
+    /// Whether this CPU runs AVX2 (cached by the standard library after the first call).
+    #[inline]
+    pub(super) fn available() -> bool {
+        is_x86_feature_detected!("avx2")
+    }
+
+    /// Renders output row `y` (`n` pixels) into `line` (see `line_len`); `sse2::supports` and
+    /// [`available`] must hold.
+    pub(super) fn render_row(s: &Sampler, y: usize, line: &mut [u8], n: usize) {
+        assert!(available() && line.len() >= super::line_len(n));
+        // SAFETY: AVX2 was just detected.
+        unsafe { render_row_avx2(s, y, line, n) }
+    }
+
+    #[target_feature(enable = "avx2")]
+    unsafe fn render_row_avx2(s: &Sampler, y: usize, line: &mut [u8], n: usize) {
+        let src = s.reference;
+        let (dx, dy) = s.steps();
+        // Largest offset whose four 4-byte loads (up to byte offset + dy + 6) stay inside.
+        let limit = src.len() as i32 - (dy as i32 + 7);
+        let (m, b) = (&s.m, s.row_terms(y));
+        let (xmax, ymax) = ((s.width - 1) as f32, (s.height - 1) as f32);
+        // SAFETY: the caller checked AVX2 and the line's length. The gathers read 4 bytes at
+        // `offset`, `+3`, `+dy`, `+dy+3` of lanes whose offsets are ≥ 0 (clamped coordinates) and
+        // ≤ `limit`, so inside `src`; a block with a larger offset takes the checked `blend`. The
+        // two 16-byte stores of block `i` end at byte 3·i + 28 ≤ `line_len(n)`.
+        unsafe {
+            let ps = _mm256_set1_ps;
+            let (m0, m3, m6) = (ps(m[0]), ps(m[3]), ps(m[6]));
+            let (bx, by, bw) = (ps(b[0]), ps(b[1]), ps(b[2]));
+            let (lo, hix, hiy) = (ps(-BORDER_EPSILON), ps(xmax + BORDER_EPSILON), ps(ymax + BORDER_EPSILON));
+            let (x0max, y0max) = (ps((s.width - 2) as f32), ps(s.height.saturating_sub(2) as f32));
+            let (one, scale, zero) = (ps(1.0), ps(WEIGHT_ONE), _mm256_setzero_ps());
+            let (three, row) = (_mm256_set1_epi32(3), _mm256_set1_epi32(3 * s.width as i32));
+            let (d01, d10, d11) =
+                (_mm256_set1_epi32(dx as i32), _mm256_set1_epi32(dy as i32), _mm256_set1_epi32((dx + dy) as i32));
+            let (half, byte, max) = (_mm256_set1_epi32(8192), _mm256_set1_epi32(0xFF), _mm256_set1_epi32(255));
+            let high = _mm256_set1_epi32(0xFF << 16);
+            let fill = _mm256_set1_epi32(i32::from_le_bytes([s.fill[0], s.fill[1], s.fill[2], 0]));
+            let limit_v = _mm256_set1_epi32(limit);
+            // [r g b 0] × 4 → 12 bytes at the start of each 128-bit lane.
+            let squeeze = _mm256_setr_epi8(
+                0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1, 0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1,
+                -1, -1,
+            );
+            let base = src.as_ptr() as *const i32;
+            let mut xv = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+            for i in (0..n).step_by(8) {
+                let w = _mm256_add_ps(_mm256_mul_ps(m6, xv), bw);
+                let r = _mm256_div_ps(one, w);
+                let sx = _mm256_mul_ps(_mm256_add_ps(_mm256_mul_ps(m0, xv), bx), r);
+                let sy = _mm256_mul_ps(_mm256_add_ps(_mm256_mul_ps(m3, xv), by), r);
+                let inside = _mm256_and_ps(
+                    _mm256_and_ps(
+                        _mm256_cmp_ps::<_CMP_GT_OQ>(w, zero),
+                        _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(sx, lo), _mm256_cmp_ps::<_CMP_LE_OQ>(sx, hix)),
+                    ),
+                    _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(sy, lo), _mm256_cmp_ps::<_CMP_LE_OQ>(sy, hiy)),
+                );
+                let sx = _mm256_min_ps(_mm256_max_ps(sx, zero), ps(xmax));
+                let sy = _mm256_min_ps(_mm256_max_ps(sy, zero), ps(ymax));
+                let x0 = _mm256_min_ps(_mm256_cvtepi32_ps(_mm256_cvttps_epi32(sx)), x0max);
+                let y0 = _mm256_min_ps(_mm256_cvtepi32_ps(_mm256_cvttps_epi32(sy)), y0max);
+                let (fx, fy) = (_mm256_sub_ps(sx, x0), _mm256_sub_ps(sy, y0));
+                let (gx, gy) = (_mm256_sub_ps(one, fx), _mm256_sub_ps(one, fy));
+                let (gys, fys) = (_mm256_mul_ps(gy, scale), _mm256_mul_ps(fy, scale));
+                // Lane j: w_left | w_right << 16 of pixel j (each in 0..=2^14), ready for pmaddwd.
+                // (Macros rather than closures, so that everything is compiled with AVX2.)
+                macro_rules! pair {
+                    ($l:expr, $r:expr) => {
+                        _mm256_or_si256(_mm256_cvtps_epi32($l), _mm256_slli_epi32::<16>(_mm256_cvtps_epi32($r)))
+                    };
+                }
+                let top = pair!(_mm256_mul_ps(gx, gys), _mm256_mul_ps(fx, gys));
+                let bottom = pair!(_mm256_mul_ps(gx, fys), _mm256_mul_ps(fx, fys));
+                let offsets = _mm256_add_epi32(
+                    _mm256_mullo_epi32(_mm256_cvtps_epi32(x0), three),
+                    _mm256_mullo_epi32(_mm256_cvtps_epi32(y0), row),
+                );
+                if _mm256_movemask_epi8(_mm256_cmpgt_epi32(offsets, limit_v)) != 0 {
+                    // A load would pass the end of the reference: these pixels take the checked path.
+                    for x in i..(i + 8).min(n) {
+                        let rgb = s.locate(x as f32, b).map_or(s.fill, |t| blend(src, dx, dy, t));
+                        line[3 * x..3 * x + 3].copy_from_slice(&rgb);
+                    }
+                    xv = _mm256_add_ps(xv, ps(8.0));
+                    continue;
+                }
+                let p00 = _mm256_i32gather_epi32::<1>(base, offsets);
+                let p01 = _mm256_i32gather_epi32::<1>(base, _mm256_add_epi32(offsets, d01));
+                let p10 = _mm256_i32gather_epi32::<1>(base, _mm256_add_epi32(offsets, d10));
+                let p11 = _mm256_i32gather_epi32::<1>(base, _mm256_add_epi32(offsets, d11));
+                // Channel at bit `8c` of two neighbours as 16-bit pairs [left, right], times the weights.
+                macro_rules! channel {
+                    ($l:expr, $r:expr, $w:expr, $c:literal) => {{
+                        let lc = _mm256_and_si256(_mm256_srli_epi32::<{ 8 * $c }>($l), byte);
+                        let rc = _mm256_and_si256(_mm256_slli_epi32::<{ 16 - 8 * $c }>($r), high);
+                        _mm256_madd_epi16(_mm256_or_si256(lc, rc), $w)
+                    }};
+                }
+                macro_rules! value {
+                    ($c:literal) => {{
+                        let sum = _mm256_add_epi32(channel!(p00, p01, top, $c), channel!(p10, p11, bottom, $c));
+                        _mm256_min_epi32(_mm256_srli_epi32::<14>(_mm256_add_epi32(sum, half)), max)
+                    }};
+                }
+                let rgbx = _mm256_or_si256(
+                    _mm256_or_si256(value!(0), _mm256_slli_epi32::<8>(value!(1))),
+                    _mm256_slli_epi32::<16>(value!(2)),
+                );
+                let rgbx = _mm256_blendv_epi8(fill, rgbx, _mm256_castps_si256(inside));
+                let packed = _mm256_shuffle_epi8(rgbx, squeeze);
+                let out = line.as_mut_ptr().add(3 * i);
+                _mm_storeu_si128(out as *mut __m128i, _mm256_castsi256_si128(packed));
+                _mm_storeu_si128(out.add(12) as *mut __m128i, _mm256_extracti128_si256::<1>(packed));
+                xv = _mm256_add_ps(xv, ps(8.0));
             }
         }
     }
@@ -590,7 +724,7 @@ mod tests {
 
         #[cfg(target_arch = "x86_64")]
         #[test]
-        fn sse2_rows_equal_portable_rows(
+        fn simd_rows_equal_portable_rows(
             w in 2usize..40, h in 1usize..40, ow in 1usize..40,
             p in proptest::array::uniform8(-1.0f64..1.0), wild in 0.1f64..30.0, seed in any::<u64>(),
         ) {
@@ -602,6 +736,10 @@ mod tests {
                 sse2::render_row(&s, y, &mut fast, ow);
                 s.render_row_portable(y, &mut portable, ow);
                 prop_assert_eq!(&fast[..3 * ow], &portable[..3 * ow], "row {}", y);
+                if avx2::available() {
+                    avx2::render_row(&s, y, &mut fast, ow);
+                    prop_assert_eq!(&fast[..3 * ow], &portable[..3 * ow], "AVX2, row {}", y);
+                }
             }
         }
     }
