@@ -148,7 +148,25 @@ pub fn metrics(records: &[StepRecord], stop_reason: StopReason) -> EpisodeMetric
 
 /// Pixel mean squared error between two images of equal size, 0–255 scale (seed 000 eq. 7).
 pub fn pixel_mse(desired: &[u8], current: &[u8]) -> f64 {
-    let sum: u64 = desired.iter().zip(current).map(|(&a, &b)| (i64::from(a) - i64::from(b)).pow(2) as u64).sum();
+    // Exact integer sums, in i32 lanes the compiler vectorizes: a chunk of 2^14 bytes sums to at
+    // most 2^14 · 255² < 2^31.
+    const CHUNK: usize = 1 << 14;
+    let square = |(&a, &b): (&u8, &u8)| (i32::from(a) - i32::from(b)).pow(2);
+    let sum: u64 = desired
+        .chunks(CHUNK)
+        .zip(current.chunks(CHUNK))
+        .map(|(a, b)| {
+            let (a16, b16) = (a.chunks_exact(16), b.chunks_exact(16));
+            let tail: i32 = a16.remainder().iter().zip(b16.remainder()).map(square).sum();
+            let mut lanes = [0i32; 16];
+            for (x, y) in a16.zip(b16) {
+                for k in 0..16 {
+                    lanes[k] += (i32::from(x[k]) - i32::from(y[k])).pow(2);
+                }
+            }
+            (lanes.iter().sum::<i32>() + tail) as u64
+        })
+        .sum();
     sum as f64 / desired.len().max(1) as f64
 }
 
@@ -197,5 +215,16 @@ mod tests {
     fn pixel_mse_is_eq_7() {
         assert_eq!(pixel_mse(&[0, 10, 20, 30], &[0, 10, 20, 30]), 0.0);
         assert_eq!(pixel_mse(&[0, 0, 0, 0], &[2, 2, 0, 0]), 2.0);
+        // Whole 16-byte blocks, a tail, several chunks and the largest differences, against the
+        // plain sum; unequal lengths compare the common prefix.
+        for len in [15, 16, 33, 12288, (1 << 14) + 17, 3 << 15] {
+            let a: Vec<u8> = (0..len).map(|i| if i % 7 == 0 { 255 } else { (i * 37 % 251) as u8 }).collect();
+            let b: Vec<u8> = (0..len).map(|i| if i % 7 == 0 { 0 } else { (i * 91 % 241) as u8 }).collect();
+            let plain: u64 = a.iter().zip(&b).map(|(&x, &y)| u64::from(x.abs_diff(y)).pow(2)).sum();
+            assert_eq!(pixel_mse(&a, &b), plain as f64 / len as f64, "{len} bytes");
+            let cut: u64 = a[len - 3..].iter().zip(&b[len - 3..]).map(|(&x, &y)| u64::from(x.abs_diff(y)).pow(2)).sum();
+            assert_eq!(pixel_mse(&a, &b[..len - 3]), (plain - cut) as f64 / len as f64);
+            assert_eq!(pixel_mse(&vec![255; len], &vec![0; len]), 65025.0);
+        }
     }
 }
