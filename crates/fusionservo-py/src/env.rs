@@ -4,7 +4,7 @@
 use crate::convert::{array, contiguous, mat4, unsigned, value_error};
 use crate::render::MeshView;
 use crate::scene::Scene;
-use crate::sim::{flat4, Settings};
+use crate::sim::Settings;
 use fusionservo_core::{Mat4, Vec6};
 use fusionservo_sim::env::{EnvConfig, EnvStep, Reward};
 use fusionservo_sim::scene_view::SceneView;
@@ -56,11 +56,24 @@ impl EnvBatch {
     /// `pixel_mse`, `step` (N), `pose` (N×4×4); zeros for an episode never reset.
     fn state<'py>(&self, py: Python<'py>, b: &fusionservo_sim::env::EnvBatch) -> PyResult<Bound<'py, PyDict>> {
         let (n, h, w) = (b.len(), self.scene.view().height(), self.scene.view().width());
-        let mut images = vec![0u8; n * h * w * 3];
-        b.write_images(&mut images).map_err(value_error)?;
+        let len = h * w * 3;
+        // Filled as copied (no zeroing first): the views, then the poses row-major.
+        let mut images = Vec::with_capacity(n * len);
+        for i in 0..n {
+            match b.image(i) {
+                Some(view) => images.extend_from_slice(view),
+                None => images.resize(images.len() + len, 0),
+            }
+        }
         let last: Vec<_> = (0..n).map(|i| b.last(i)).collect();
         let column = |f: &dyn Fn(&fusionservo_sim::episode::StepRecord) -> f64| Array1::from_iter(last.iter().map(|r| r.map_or(0.0, f)));
-        let poses: Vec<f64> = last.iter().flat_map(|r| r.map_or(vec![0.0; 16], |r| flat4(&r.camera_pose))).collect();
+        let mut poses = Vec::with_capacity(n * 16);
+        for r in &last {
+            match r {
+                Some(r) => poses.extend_from_slice(r.camera_pose.transpose().as_slice()),
+                None => poses.extend_from_slice(&[0.0; 16]),
+            }
+        }
         let d = PyDict::new(py);
         d.set_item("image", Array4::from_shape_vec((n, h, w, 3), images).map_err(value_error)?.into_pyarray(py))?;
         d.set_item("translation_error", column(&|r| r.translation_error).into_pyarray(py))?;

@@ -230,11 +230,17 @@ impl EnvBatch {
                 None => Ok(None),
             }
         };
-        if n > 1 {
+        // Threads only for two or more episodes to step: waking them costs more than one step.
+        if active.iter().filter(|&&a| a).nth(1).is_some() {
             self.slots.par_iter_mut().enumerate().map(one).collect()
         } else {
             self.slots.iter_mut().enumerate().map(one).collect()
         }
+    }
+
+    /// Episode `i`'s current view (`height·width·3`), or None before its first reset.
+    pub fn image(&self, i: usize) -> Option<&[u8]> {
+        self.slots.get(i)?.as_ref().map(|s| s.state.image())
     }
 
     /// Copies every episode's current view into `out` (`n·height·width·3`, episode-major); an
