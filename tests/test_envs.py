@@ -15,7 +15,8 @@ import fusionservo.envs  # noqa: F401  (registers the id)
 from fusionservo import geometry as g
 from fusionservo.data.scene import Scene
 from fusionservo.envs import ENV_ID, ServoEnv, ServoVectorEnv
-from fusionservo.loop.servo import LoopSettings, run_episodes
+from fusionservo.envs.batch import EpisodeBatch
+from fusionservo.loop.servo import LoopSettings, run_episodes, start_poses
 
 SIZE = 32
 
@@ -140,10 +141,22 @@ def test_vector_env_matches_sync_vector_env_with_autoreset(scene):
         np.testing.assert_array_equal(rv, rs)
         np.testing.assert_array_equal(tv, ts)
         np.testing.assert_array_equal(uv, us)
-        np.testing.assert_array_equal(iv["camera_pose"], is_["camera_pose"])
+        # Every value both give (SyncVectorEnv's infos of a reset step lack the stop keys).
+        for key in iv.keys() & is_.keys():
+            np.testing.assert_array_equal(iv[key], is_[key], err_msg=key)
     # Budget 4: truncated at steps 4 and 9, reset by steps 5 and 10 (next-step autoreset).
     assert truncations.tolist() == [2, 2, 2]
     with pytest.raises(ValueError, match=r"shape \(3, 6\)"):
         vec.step(np.zeros((2, 6)))
     with pytest.raises(ValueError, match="action 2 rejected"):
         vec.step(np.array([[0.0] * 6, [0.0] * 6, [np.inf] + [0.0] * 5]))
+
+
+@pytest.mark.parametrize("spread", ["dataset", "wide", "large"])
+def test_starts_are_the_start_samplers_draws(scene, spread):
+    # draw_start skips start_poses' per-call checks; its poses must stay start_poses' bit for bit.
+    episodes = EpisodeBatch(1, scene=scene, spread=spread)
+    a, b = np.random.default_rng(5), np.random.default_rng(5)
+    for _ in range(40):
+        seed = int(b.integers(2 ** 63))
+        np.testing.assert_array_equal(episodes.draw_start(a), g.pose_to_matrix(start_poses(scene, 1, seed, spread))[0])

@@ -9,7 +9,8 @@ from gymnasium import spaces
 
 from .. import _core
 from .. import geometry as g
-from ..loop.servo import SPREADS, LoopSettings, start_poses
+from ..data.sampler import PoseSampler
+from ..loop.servo import SPREADS, LoopSettings
 
 #: Convergence tolerances by name (m, rad): the project's success and strict success.
 TOLERANCES = {"success": (0.01, math.radians(1.0)), "strict": (0.001, math.radians(0.1))}
@@ -54,6 +55,10 @@ class EpisodeBatch:
                                    int(n), reward, self.tolerance)
         self.desired_image = self.core.desired_image
         self.desired_image.setflags(write=False)  # observations hand out copies of it
+        # start_poses(scene, 1, seed, spread)'s sampler and reference, built once (see draw_start).
+        base = PoseSampler()
+        self._sampler = PoseSampler(tuple(SPREADS[spread] * s for s in base.sigma), base.bounds, base.max_rejection_rounds)
+        self._reference = g.pose_to_matrix(self.scene.reference_pose)
 
     def observation_space(self) -> spaces.Dict:
         """One episode's observation: the current and the desired RGB images."""
@@ -69,8 +74,14 @@ class EpisodeBatch:
         return spaces.Box(-high, high, (6,), np.float64)
 
     def draw_start(self, rng: np.random.Generator) -> np.ndarray:
-        """A start pose (4×4) from the project's start sampler, seeded from ``rng``."""
-        return g.pose_to_matrix(start_poses(self.scene, 1, int(rng.integers(2 ** 63)), self.spread))[0]
+        """A start pose (4×4) from the project's start sampler, seeded from ``rng``: exactly
+        ``pose_to_matrix(start_poses(scene, 1, seed, spread))[0]`` (tested), the same operations
+        on the same arrays without their per-call checks (a tenth of the time; resets count in
+        the steps/s)."""
+        seed = int(rng.integers(2 ** 63))
+        delta = _core.pose_to_matrix(self._sampler.perturbations(1, np.random.default_rng([seed, 2]))).reshape(1, 4, 4)
+        pose = _core.matrix_to_pose((self._reference @ delta).reshape(1, 16))
+        return _core.pose_to_matrix(pose).reshape(4, 4)
 
 
 def check_actions(actions, shape: tuple[int, ...]) -> np.ndarray:

@@ -39,10 +39,13 @@ class ServoVectorEnv(VectorEnv):
 
     def _infos(self, d: dict) -> dict:
         info = info_of(d, slice(None))
+        everyone = np.ones(self.num_envs, bool)
         for key in list(info):
             if isinstance(info[key], list):
-                info[key] = np.array(info[key], dtype=object)
-            info["_" + key] = np.ones(self.num_envs, bool)
+                column = np.empty(self.num_envs, object)
+                column[:] = info[key]
+                info[key] = column
+            info["_" + key] = everyone.copy()
         return info
 
     def _reset(self, indices: np.ndarray) -> dict:
