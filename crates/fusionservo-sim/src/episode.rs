@@ -152,9 +152,10 @@ pub fn pixel_mse(desired: &[u8], current: &[u8]) -> f64 {
     // most 2^14 · 255² < 2^31.
     const CHUNK: usize = 1 << 14;
     let square = |(&a, &b): (&u8, &u8)| (i32::from(a) - i32::from(b)).pow(2);
-    let sum: u64 = desired
+    let common = desired.len().min(current.len());
+    let sum: u64 = desired[..common]
         .chunks(CHUNK)
-        .zip(current.chunks(CHUNK))
+        .zip(current[..common].chunks(CHUNK))
         .map(|(a, b)| {
             let (a16, b16) = (a.chunks_exact(16), b.chunks_exact(16));
             let tail: i32 = a16.remainder().iter().zip(b16.remainder()).map(square).sum();
