@@ -397,9 +397,9 @@ mod sse2 {
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     //! `Sampler::render_row_portable` eight pixels at a time on AVX2, where the CPU has it
-    //! (detected at run time): the SSE2 kernel's `f32` operations lane for lane (no FMA), the
-    //! four neighbours fetched by gathers and blended channel by channel with the same integer
-    //! steps, so the same bytes.
+    //! (detected at run time): the SSE2 kernel's `f32` operations lane for lane (no FMA), each
+    //! pixel's two neighbours of a row fetched as one 8-byte gather lane, blended with the same
+    //! integer steps, so the same bytes.
 
     use super::{blend, Sampler, BORDER_EPSILON, WEIGHT_ONE};
     use std::arch::x86_64::*;
@@ -422,12 +422,12 @@ mod avx2 {
     unsafe fn render_row_avx2(s: &Sampler, y: usize, line: &mut [u8], n: usize) {
         let src = s.reference;
         let (dx, dy) = s.steps();
-        // Largest offset whose four 4-byte loads (up to byte offset + dy + 6) stay inside.
-        let limit = src.len() as i32 - (dy as i32 + 7);
+        // Largest offset whose two 8-byte loads (up to byte offset + dy + 7) stay inside.
+        let limit = src.len() as i32 - (dy as i32 + 8);
         let (m, b) = (&s.m, s.row_terms(y));
         let (xmax, ymax) = ((s.width - 1) as f32, (s.height - 1) as f32);
-        // SAFETY: the caller checked AVX2 and the line's length. The gathers read 4 bytes at
-        // `offset`, `+3`, `+dy`, `+dy+3` of lanes whose offsets are ≥ 0 (clamped coordinates) and
+        // SAFETY: the caller checked AVX2 and the line's length. The gathers read 8 bytes at
+        // `offset` and `offset + dy` of lanes whose offsets are ≥ 0 (clamped coordinates) and
         // ≤ `limit`, so inside `src`; a block with a larger offset takes the checked `blend`. The
         // two 16-byte stores of block `i` end at byte 3·i + 28 ≤ `line_len(n)`.
         unsafe {
@@ -438,18 +438,24 @@ mod avx2 {
             let (x0max, y0max) = (ps((s.width - 2) as f32), ps(s.height.saturating_sub(2) as f32));
             let (one, scale, zero) = (ps(1.0), ps(WEIGHT_ONE), _mm256_setzero_ps());
             let (three, row) = (_mm256_set1_epi32(3), _mm256_set1_epi32(3 * s.width as i32));
-            let (d01, d10, d11) =
-                (_mm256_set1_epi32(dx as i32), _mm256_set1_epi32(dy as i32), _mm256_set1_epi32((dx + dy) as i32));
-            let (half, byte, max) = (_mm256_set1_epi32(8192), _mm256_set1_epi32(0xFF), _mm256_set1_epi32(255));
-            let high = _mm256_set1_epi32(0xFF << 16);
-            let fill = _mm256_set1_epi32(i32::from_le_bytes([s.fill[0], s.fill[1], s.fill[2], 0]));
+            let d10 = _mm_set1_epi32(dy as i32);
+            let (half, max) = (_mm256_set1_epi32(8192), _mm256_set1_epi32(255));
             let limit_v = _mm256_set1_epi32(limit);
-            // [r g b 0] × 4 → 12 bytes at the start of each 128-bit lane.
-            let squeeze = _mm256_setr_epi8(
-                0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1, 0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1,
-                -1, -1,
+            let base = src.as_ptr() as *const i64;
+            let (idx_lo, idx_hi) = (_mm256_setr_epi32(0, 1, 0, 1, 2, 3, 2, 3), _mm256_setr_epi32(4, 5, 4, 5, 6, 7, 6, 7));
+            let order = _mm256_setr_epi32(0, 1, 4, 5, 2, 3, 6, 7);
+            let rg_of = _mm256_setr_epi8(
+                0, -1, 3, -1, 8, -1, 11, -1, 1, -1, 4, -1, 9, -1, 12, -1, 0, -1, 3, -1, 8, -1, 11, -1, 1, -1, 4, -1, 9, -1, 12, -1,
             );
-            let base = src.as_ptr() as *const i32;
+            let b_of = _mm256_setr_epi8(
+                2, -1, 5, -1, 10, -1, 13, -1, -1, -1, -1, -1, -1, -1, -1, -1, 2, -1, 5, -1, 10, -1, 13, -1, -1, -1, -1, -1, -1, -1, -1, -1,
+            );
+            // 16 bytes [R0 R1 G0 G1 B0 B1 0 0 R2 R3 G2 G3 B2 B3 0 0] → 12 bytes R0 G0 B0 R1 … B3.
+            let interleave = _mm256_setr_epi8(
+                0, 2, 4, 1, 3, 5, 8, 10, 12, 9, 11, 13, -1, -1, -1, -1, 0, 2, 4, 1, 3, 5, 8, 10, 12, 9, 11, 13, -1, -1, -1, -1,
+            );
+            let [fr, fg, fb] = s.fill.map(i32::from);
+            let (fill_rg, fill_b) = (_mm256_setr_epi32(fr, fr, fg, fg, fr, fr, fg, fg), _mm256_setr_epi32(fb, fb, 0, 0, fb, fb, 0, 0));
             let mut xv = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
             for i in (0..n).step_by(8) {
                 let w = _mm256_add_ps(_mm256_mul_ps(m6, xv), bw);
@@ -492,30 +498,39 @@ mod avx2 {
                     xv = _mm256_add_ps(xv, ps(8.0));
                     continue;
                 }
-                let p00 = _mm256_i32gather_epi32::<1>(base, offsets);
-                let p01 = _mm256_i32gather_epi32::<1>(base, _mm256_add_epi32(offsets, d01));
-                let p10 = _mm256_i32gather_epi32::<1>(base, _mm256_add_epi32(offsets, d10));
-                let p11 = _mm256_i32gather_epi32::<1>(base, _mm256_add_epi32(offsets, d11));
-                // Channel at bit `8c` of two neighbours as 16-bit pairs [left, right], times the weights.
-                macro_rules! channel {
-                    ($l:expr, $r:expr, $w:expr, $c:literal) => {{
-                        let lc = _mm256_and_si256(_mm256_srli_epi32::<{ 8 * $c }>($l), byte);
-                        let rc = _mm256_and_si256(_mm256_slli_epi32::<{ 16 - 8 * $c }>($r), high);
-                        _mm256_madd_epi16(_mm256_or_si256(lc, rc), $w)
+                // Each pixel's left and right neighbours in one 8-byte load per row, four per gather:
+                // [r g b r' g' b' · ·], pixels 0–3 (`lo`) and 4–7 (`hi`), two per 128-bit lane.
+                let (at_lo, at_hi) = (_mm256_castsi256_si128(offsets), _mm256_extracti128_si256::<1>(offsets));
+                let t_lo = _mm256_i32gather_epi64::<1>(base, at_lo);
+                let t_hi = _mm256_i32gather_epi64::<1>(base, at_hi);
+                let b_lo = _mm256_i32gather_epi64::<1>(base, _mm_add_epi32(at_lo, d10));
+                let b_hi = _mm256_i32gather_epi64::<1>(base, _mm_add_epi32(at_hi, d10));
+                // Lane of pixels A, B: [rA, rB, gA, gB] and [bA, bB, 0, 0] as (left, right) 16-bit
+                // pairs, each pixel's weights (and inside flag) beside them: the SSE2 kernel's sums.
+                let (w_lo, w_hi) = (_mm256_permutevar8x32_epi32(top, idx_lo), _mm256_permutevar8x32_epi32(top, idx_hi));
+                let (v_lo, v_hi) = (_mm256_permutevar8x32_epi32(bottom, idx_lo), _mm256_permutevar8x32_epi32(bottom, idx_hi));
+                macro_rules! sums {
+                    ($t:expr, $b:expr, $w:expr, $v:expr, $mask:expr) => {{
+                        let rg = _mm256_add_epi32(
+                            _mm256_madd_epi16(_mm256_shuffle_epi8($t, rg_of), $w),
+                            _mm256_madd_epi16(_mm256_shuffle_epi8($b, rg_of), $v),
+                        );
+                        let bb = _mm256_add_epi32(
+                            _mm256_madd_epi16(_mm256_shuffle_epi8($t, b_of), $w),
+                            _mm256_madd_epi16(_mm256_shuffle_epi8($b, b_of), $v),
+                        );
+                        let rg = _mm256_min_epi32(_mm256_srli_epi32::<14>(_mm256_add_epi32(rg, half)), max);
+                        let bb = _mm256_min_epi32(_mm256_srli_epi32::<14>(_mm256_add_epi32(bb, half)), max);
+                        // [R R G G B B 0 0] in 16-bit lanes, fill where outside.
+                        _mm256_packus_epi32(_mm256_blendv_epi8(fill_rg, rg, $mask), _mm256_blendv_epi8(fill_b, bb, $mask))
                     }};
                 }
-                macro_rules! value {
-                    ($c:literal) => {{
-                        let sum = _mm256_add_epi32(channel!(p00, p01, top, $c), channel!(p10, p11, bottom, $c));
-                        _mm256_min_epi32(_mm256_srli_epi32::<14>(_mm256_add_epi32(sum, half)), max)
-                    }};
-                }
-                let rgbx = _mm256_or_si256(
-                    _mm256_or_si256(value!(0), _mm256_slli_epi32::<8>(value!(1))),
-                    _mm256_slli_epi32::<16>(value!(2)),
-                );
-                let rgbx = _mm256_blendv_epi8(fill, rgbx, _mm256_castps_si256(inside));
-                let packed = _mm256_shuffle_epi8(rgbx, squeeze);
+                let inside = _mm256_castps_si256(inside);
+                let p_lo = sums!(t_lo, b_lo, w_lo, v_lo, _mm256_permutevar8x32_epi32(inside, idx_lo));
+                let p_hi = sums!(t_hi, b_hi, w_hi, v_hi, _mm256_permutevar8x32_epi32(inside, idx_hi));
+                // Bytes: lane 0 holds pixels 0, 1 | 4, 5, lane 1 pixels 2, 3 | 6, 7; reorder, then interleave.
+                let bytes = _mm256_permutevar8x32_epi32(_mm256_packus_epi16(p_lo, p_hi), order);
+                let packed = _mm256_shuffle_epi8(bytes, interleave);
                 let out = line.as_mut_ptr().add(3 * i);
                 _mm_storeu_si128(out as *mut __m128i, _mm256_castsi256_si128(packed));
                 _mm_storeu_si128(out.add(12) as *mut __m128i, _mm256_extracti128_si256::<1>(packed));
