@@ -2,10 +2,10 @@
 against ``gymnasium.vector.SyncVectorEnv`` over single ``fusionservo/Servo-v0`` environments, in
 the same run, same scene, same random actions. Target: ≥ 5×.
 
-    python bench/bench_envs.py [--num-envs 16] [--size 64] [--robot ur5] [--steps 300] [--repeat 3]
+    python bench/bench_envs.py [--num-envs 16] [--size 64] [--robot ur5] [--steps 300] [--repeat 5]
 
 Both run next-step autoreset with the step budget of 200; the steps include the resets they
-trigger (IK on the UR5). ``OMP_NUM_THREADS`` does not matter: Rust's rayon pool uses every core.
+trigger (IK on the UR5). Their timings alternate (best of ``--repeat`` each). ``OMP_NUM_THREADS`` does not matter: Rust's rayon pool uses every core.
 """
 
 from __future__ import annotations
@@ -13,30 +13,36 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
+import time
 
 import gymnasium as gym
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(__file__))
-from _timing import best  # noqa: E402
-
-import fusionservo.envs  # noqa: E402, F401  (registers fusionservo/Servo-v0)
-from fusionservo.envs import ENV_ID, ServoVectorEnv  # noqa: E402
-from fusionservo.loop.servo import LoopSettings  # noqa: E402
+import fusionservo.envs  # noqa: F401  (registers fusionservo/Servo-v0)
+from fusionservo.envs import ENV_ID, ServoVectorEnv
+from fusionservo.loop.servo import LoopSettings
 
 
-def rate(env, actions: np.ndarray, repeat: int) -> float:
-    """Environment steps per second (episodes × vector steps / wall time), best of ``repeat``."""
-    env.reset(seed=0)
-    for a in actions[:5]:  # warm-up
-        env.step(a)
+def rates(envs, actions: np.ndarray, repeat: int) -> list[float]:
+    """Environment steps per second (episodes × vector steps / wall time) of each of ``envs``, best
+    of ``repeat``, their timings interleaved (A B A B …) so that a load that comes and goes on a
+    shared machine weighs on both alike."""
+    for env in envs:
+        env.reset(seed=0)
+        for a in actions[:5]:  # warm-up
+            env.step(a)
 
-    def run():
+    def run(env):
         for a in actions:
             env.step(a)
 
-    return actions.shape[0] * actions.shape[1] / best(run, repeat)
+    times = [[] for _ in envs]
+    for _ in range(repeat):
+        for env, t in zip(envs, times):
+            t0 = time.perf_counter()
+            run(env)
+            t.append(time.perf_counter() - t0)
+    return [actions.shape[0] * actions.shape[1] / min(t) for t in times]
 
 
 def main() -> int:
@@ -45,7 +51,7 @@ def main() -> int:
     ap.add_argument("--size", type=int, default=64, help="image side, px (default 64)")
     ap.add_argument("--robot", choices=["ur5", "free"], default="ur5")
     ap.add_argument("--steps", type=int, default=300, help="vector steps per timing (default 300)")
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
     kw = {"size": args.size, "settings": LoopSettings(robot=args.robot, max_steps=200)}
     vec = ServoVectorEnv(args.num_envs, **kw)
@@ -54,8 +60,7 @@ def main() -> int:
     # Slow random twists (≤ 2 cm/s, ≤ 2°/s) keep the camera over the scene for the whole budget.
     high = np.array([0.02] * 3 + [np.radians(2)] * 3)
     actions = rng.uniform(-high, high, (args.steps, args.num_envs, 6))
-    r_vec = rate(vec, actions, args.repeat)
-    r_sync = rate(sync, actions, args.repeat)
+    r_vec, r_sync = rates([vec, sync], actions, args.repeat)
     print(json.dumps({"num_envs": args.num_envs, "size": args.size, "robot": args.robot, "cores": os.cpu_count(),
                       "vector_steps_per_s": round(r_vec), "sync_vector_env_steps_per_s": round(r_sync),
                       "ratio": round(r_vec / r_sync, 2), "target_ratio": 5}, indent=2))
