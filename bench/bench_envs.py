@@ -5,7 +5,9 @@ the same run, same scene, same random actions. Target: ≥ 5×.
     python bench/bench_envs.py [--num-envs 16] [--size 64] [--robot ur5] [--steps 300] [--repeat 5]
 
 Both run next-step autoreset with the step budget of 200; the steps include the resets they
-trigger (IK on the UR5). Their timings alternate (best of ``--repeat`` each). ``OMP_NUM_THREADS`` does not matter: Rust's rayon pool uses every core.
+trigger (IK on the UR5). Their timings alternate (best of ``--repeat`` each). Beside the
+steps/s, the CPU time per step (all threads): on a shared machine its ratio is the steadier
+figure, and on two idle cores the steps/s ratio can reach about twice it. ``OMP_NUM_THREADS`` does not matter: Rust's rayon pool uses every core.
 """
 
 from __future__ import annotations
@@ -23,10 +25,11 @@ from fusionservo.envs import ENV_ID, ServoVectorEnv
 from fusionservo.loop.servo import LoopSettings
 
 
-def rates(envs, actions: np.ndarray, repeat: int) -> list[float]:
+def rates(envs, actions: np.ndarray, repeat: int) -> tuple[list[float], list[float]]:
     """Environment steps per second (episodes × vector steps / wall time) of each of ``envs``, best
     of ``repeat``, their timings interleaved (A B A B …) so that a load that comes and goes on a
-    shared machine weighs on both alike."""
+    shared machine weighs on both alike; and the CPU time of this process per step (µs, all its
+    threads, best of ``repeat``), which other jobs on the machine barely change."""
     for env in envs:
         env.reset(seed=0)
         for a in actions[:5]:  # warm-up
@@ -36,13 +39,15 @@ def rates(envs, actions: np.ndarray, repeat: int) -> list[float]:
         for a in actions:
             env.step(a)
 
-    times = [[] for _ in envs]
+    times, cpu = [[] for _ in envs], [[] for _ in envs]
     for _ in range(repeat):
-        for env, t in zip(envs, times):
-            t0 = time.perf_counter()
+        for env, t, c in zip(envs, times, cpu):
+            t0, c0 = time.perf_counter(), time.process_time()
             run(env)
             t.append(time.perf_counter() - t0)
-    return [actions.shape[0] * actions.shape[1] / min(t) for t in times]
+            c.append(time.process_time() - c0)
+    steps = actions.shape[0] * actions.shape[1]
+    return [steps / min(t) for t in times], [1e6 * min(c) / steps for c in cpu]
 
 
 def main() -> int:
@@ -60,10 +65,12 @@ def main() -> int:
     # Slow random twists (≤ 2 cm/s, ≤ 2°/s) keep the camera over the scene for the whole budget.
     high = np.array([0.02] * 3 + [np.radians(2)] * 3)
     actions = rng.uniform(-high, high, (args.steps, args.num_envs, 6))
-    r_vec, r_sync = rates([vec, sync], actions, args.repeat)
+    (r_vec, r_sync), (c_vec, c_sync) = rates([vec, sync], actions, args.repeat)
     print(json.dumps({"num_envs": args.num_envs, "size": args.size, "robot": args.robot, "cores": os.cpu_count(),
                       "vector_steps_per_s": round(r_vec), "sync_vector_env_steps_per_s": round(r_sync),
-                      "ratio": round(r_vec / r_sync, 2), "target_ratio": 5}, indent=2))
+                      "ratio": round(r_vec / r_sync, 2), "target_ratio": 5,
+                      "vector_cpu_us_per_step": round(c_vec, 1), "sync_vector_env_cpu_us_per_step": round(c_sync, 1),
+                      "cpu_ratio": round(c_sync / c_vec, 2)}, indent=2))
     return 0
 
 
