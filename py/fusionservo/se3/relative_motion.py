@@ -88,12 +88,14 @@ def _centred_motion(p: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
 
 
 def pair_motions(rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.ndarray, gap: int = 1, init: np.ndarray | None = None,
-                 steps: int = 300, lr: float = 2e-3, consis_weight: float = 10.0) -> np.ndarray:
+                 steps: int = 300, lr: float = 2e-3, consis_weight: float = 30.0) -> np.ndarray:
     """``(N−gap, 4, 4)`` motions ``g_{t+gap}·g_t⁻¹`` (camera frame) of one demonstration's frames:
     ``rgb`` ``(N, H, W, 3)`` uint8, ``depth`` ``(N, H, W)`` metres (NaN unknown), ``mask``
     ``(N, H, W)`` bool; each minimizes photometric + ``consis_weight``·depth loss with Adam from
     ``init`` ``(N−gap, 4, 4)`` (default: the identity). A pair where either frame has no masked
-    depth keeps its start."""
+    depth keeps its start. The default weight is the best of 0, 1, 10, 30, 100 and 300 on the
+    flipping box's consecutive pairs at 64×144 (mean rotation error 0.0097 rad against the
+    true 0.032; 0.0102 at the objective's 10, 0.0128 at 0)."""
     if steps < 1 or lr <= 0 or gap < 1:
         raise ValueError(f"steps and gap must be ≥ 1 and lr > 0, got {steps}, {gap} and {lr}")
     n = len(rgb)
