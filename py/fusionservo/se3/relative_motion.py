@@ -41,7 +41,7 @@ def mask_points(depth: torch.Tensor, mask: torch.Tensor, K: torch.Tensor) -> tup
     known = mask & torch.isfinite(depth)
     count = known.flatten(1).sum(1)
     P = max(int(count.max()), 1)
-    B, h, w = depth.shape
+    w = depth.shape[-1]
     order = torch.argsort((~known).flatten(1).to(torch.uint8), dim=1, stable=True)[:, :P]  # real pixels first
     valid = torch.arange(P)[None] < count[:, None]
     u, v = (order % w).to(depth.dtype), (order // w).to(depth.dtype)
@@ -72,11 +72,14 @@ def masked_warp_losses(points: torch.Tensor, pixels: torch.Tensor, valid: torch.
     return torch.where(ok, photo, 0).sum() / n, torch.where(ok, consis, 0).sum() / n
 
 
-def masked_pair_losses(rgb: tuple, depth: tuple, mask: tuple, M: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def masked_pair_losses(rgb: tuple, depth: tuple, mask: tuple, M: torch.Tensor, K: torch.Tensor,
+                       points: tuple | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Forward plus backward photometric and depth losses of pairs ``(t, t+1)`` moved by
-    ``M = g_{t+1}·g_t⁻¹``: :func:`.warp.pair_losses` with ``g_t = I``, ``g_{t+1} = M``, on the masks' pixels."""
-    forward = masked_warp_losses(*mask_points(depth[0], mask[0], K), rgb[0], rgb[1], depth[1], M, K)
-    backward = masked_warp_losses(*mask_points(depth[1], mask[1], K), rgb[1], rgb[0], depth[0], inverse(M), K)
+    ``M = g_{t+1}·g_t⁻¹``: :func:`.warp.pair_losses` with ``g_t = I``, ``g_{t+1} = M``, on the
+    masks' pixels; ``points``: both frames' :func:`mask_points`, when already at hand."""
+    fw, bw = points or tuple(mask_points(depth[i], mask[i], K) for i in (0, 1))
+    forward = masked_warp_losses(*fw, rgb[0], rgb[1], depth[1], M, K)
+    backward = masked_warp_losses(*bw, rgb[1], rgb[0], depth[0], inverse(M), K)
     return forward[0] + backward[0], forward[1] + backward[1]
 
 
@@ -113,12 +116,13 @@ def pair_motions(rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.nda
         im = [torch.tensor(rgb[s]).permute(0, 3, 1, 2).float() / 255 for s in (t, t + gap)]
         dp = [torch.tensor(depth[s]).float() for s in (t, t + gap)]
         mk = [torch.tensor(mask[s]) for s in (t, t + gap)]
-        X, _, valid = mask_points(dp[0], mk[0], Kt)
+        points = tuple(mask_points(dp[i], mk[i], Kt) for i in (0, 1))
+        X, _, valid = points[0]
         centre = (X * valid[..., None]).sum(1) / valid.sum(1, keepdim=True)
         p = _centred_parameters(torch.tensor(out[t], dtype=torch.float32), centre).requires_grad_(True)
         opt = torch.optim.Adam([p], lr)
         for _ in range(steps):
-            photo, consis = masked_pair_losses(im, dp, mk, _centred_motion(p, centre), Kt)
+            photo, consis = masked_pair_losses(im, dp, mk, _centred_motion(p, centre), Kt, points)
             # Sum over pairs, not mean: each pair's Adam step must not depend on how many share the chunk.
             loss = (photo + consis_weight * consis) * len(t)
             opt.zero_grad()
