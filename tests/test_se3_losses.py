@@ -47,6 +47,15 @@ def test_twist_of_a_translation_and_rotation_vector_is_the_log_of_that_pose():
     np.testing.assert_allclose(se3_log(torch.tensor(pose)).numpy(), xi.numpy(), atol=1e-10)
 
 
+def test_the_grid_pool_is_the_adaptive_average_pool():
+    from fusionservo.se3.network import GridPool
+
+    torch.manual_seed(0)
+    for h, w in ((4, 9), (8, 16), (3, 6), (10, 23), (5, 5)):
+        x = torch.rand(2, 3, h, w, dtype=torch.float64)
+        np.testing.assert_allclose(GridPool((3, 6))(x).numpy(), torch.nn.AdaptiveAvgPool2d((3, 6))(x).numpy(), atol=1e-12)
+
+
 def test_the_pose_head_turns_the_object_about_its_own_origin():
     torch.manual_seed(0)
     nets = {h: PoseUNet((32, 64), width=4, levels=2, hidden=8, head=h) for h in ("twist", "pose")}

@@ -124,3 +124,28 @@ def test_pairs_up_to_max_gap_skip_frames_without_the_object():
     assert {tuple(r) for r in _pairs(frames)} == {(0, 0, 1), (0, 3, 4)}
     with pytest.raises(ValueError, match="max_gap"):
         resolve({"demos": "d", "out": "o", "max_gap": 0})
+
+
+def test_the_exported_estimator_gives_the_networks_poses_without_torch(demos, tmp_path):
+    import onnxruntime as ort
+
+    from fusionservo.cli import main
+    from fusionservo.se3.export import estimator_input, export_se3
+    from fusionservo.data.demos import load_demos
+    from fusionservo.se3.train import load_se3_run, predict, resized_frames
+
+    run = train_se3({"demos": str(demos), "out": str(tmp_path / "r"), "epochs": 1, **TINY})
+    assert main(["se3", "export", "--run", str(run)]) == 0
+    side = json.loads((run / "export" / "pose.onnx.json").read_text())
+    assert side["kind"] == "fusionservo-se3-estimator" and side["parity"]["max_abs_diff"] < 1e-4
+    session = ort.InferenceSession(str(run / "export" / "pose.onnx"), providers=["CPUExecutionProvider"])
+    d = load_demos(demos)
+    frames, _ = resized_frames(d, tuple(side["input_size"]))
+    expected = predict(load_se3_run(run)[1], frames[1])[:5]
+    got = np.concatenate([session.run(None, {"input": estimator_input(d.demos[1].left[t], d.demos[1].depth[t], side["input_size"])})[0]
+                          for t in range(5)])
+    np.testing.assert_allclose(got, expected, atol=1e-4)
+    with pytest.raises(ValueError, match="must end in .onnx"):
+        export_se3(run, tmp_path / "pose.bin")
+    with pytest.raises(ValueError, match="a frame is rgb H×W×3 uint8"):
+        estimator_input(np.zeros((8, 8)), np.zeros((8, 8)), (4, 4))

@@ -1,4 +1,4 @@
-"""``fusionservo se3 train|evaluate``: seed 002's pose network on a demonstrations folder."""
+"""``fusionservo se3 train|evaluate|export``: seed 002's pose network on a demonstrations folder."""
 
 from __future__ import annotations
 
@@ -29,12 +29,20 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export(args: argparse.Namespace) -> int:
+    from ..se3.export import export_se3
+
+    path = export_se3(args.run, args.out)
+    print(json.dumps({"model": str(path), "sidecar": str(path) + ".json"}, indent=2))
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Adds ``se3`` with its ``train`` and ``evaluate`` commands."""
     from ..se3.presets import PRESETS
 
     se3 = subparsers.add_parser("se3", help="seed 002: learn an object's 6-D pose from RGB-D demonstrations without labels")
-    sub = se3.add_subparsers(dest="se3_command", required=True, metavar="{train,evaluate}")
+    sub = se3.add_subparsers(dest="se3_command", required=True, metavar="{train,evaluate,export}")
     tr = sub.add_parser("train", help="train the pose network (U-Net + twist head) on a demonstrations folder")
     tr.add_argument("--demos", required=True, help="demonstrations folder (from `fusionservo demos`)")
     tr.add_argument("--mode", choices=["self", "semi", "supervised"], default="self",
@@ -64,3 +72,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev.add_argument("--run", required=True, help="run folder (from `fusionservo se3 train`)")
     ev.add_argument("--demos", help="demonstrations to evaluate on (default: the ones the run trained on)")
     ev.set_defaults(func=_evaluate)
+    ex = sub.add_parser("export", help="the pose estimator (encoder + head) as ONNX for onnxruntime → RUN/export/pose.onnx")
+    ex.add_argument("--run", required=True, help="run folder (from `fusionservo se3 train`)")
+    ex.add_argument("--out", help="output file, ending in .onnx (default RUN/export/pose.onnx)")
+    ex.set_defaults(func=_export)

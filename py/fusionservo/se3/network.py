@@ -20,6 +20,27 @@ def _block(c_in: int, c_out: int) -> nn.Sequential:
                          nn.Conv2d(c_out, c_out, 3, padding=1), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True))
 
 
+class GridPool(nn.Module):
+    """Average pooling to a fixed ``(rows, cols)`` grid with ``nn.AdaptiveAvgPool2d``'s bins
+    (``[⌊i·n/k⌋, ⌈(i+1)·n/k⌉)``), computed as two averaging matrices: ONNX exports it at any
+    input size, which it does not for the adaptive pool when the grid does not divide the input."""
+
+    def __init__(self, size: tuple[int, int]):
+        super().__init__()
+        self.size = tuple(size)
+
+    @staticmethod
+    def _bins(n: int, k: int, like: torch.Tensor) -> torch.Tensor:
+        i = torch.arange(k)[:, None]
+        j = torch.arange(n)[None]
+        inside = (j >= (i * n) // k) & (j < -((-(i + 1) * n) // k))
+        return (inside / inside.sum(1, keepdim=True)).to(like.dtype)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h, w = int(x.shape[-2]), int(x.shape[-1])
+        return self._bins(h, self.size[0], x) @ x @ self._bins(w, self.size[1], x).T
+
+
 @dataclass
 class PoseOutput:
     """``xi`` ``(B, 6)`` twists ``(v, ω)`` of ``cTo``; ``rgb`` ``(B, 3, H, W)`` in [0, 1]; ``depth``
@@ -58,14 +79,14 @@ class PoseUNet(nn.Module):
         self.merge = nn.ModuleList([_block(2 * chans[k], chans[k]) for k in reversed(range(levels))])
         self.out = nn.Conv2d(chans[0], 4, 1)
         # Pooled to a fixed grid first, so the fully connected layers' size does not grow with the image.
-        self.head = nn.Sequential(nn.AdaptiveAvgPool2d(pool), nn.Flatten(), nn.Linear(chans[-1] * pool[0] * pool[1], hidden),
+        self.head = nn.Sequential(GridPool(pool), nn.Flatten(), nn.Linear(chans[-1] * pool[0] * pool[1], hidden),
                                   nn.ReLU(inplace=True), nn.Linear(hidden, 6))
         nn.init.zeros_(self.head[-1].weight)
         with torch.no_grad():  # ω = 0 at the start: both heads' outputs are then the same numbers
             self.head[-1].bias.copy_(torch.as_tensor(xi_init, dtype=torch.float32))
         self.depth_scale = float(depth_scale)
 
-    def forward(self, x: torch.Tensor) -> PoseOutput:
+    def _encode(self, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
         if x.ndim != 4 or x.shape[1] != 4:
             raise ValueError(f"input must be (B, 4, H, W) RGB-D, got shape {tuple(x.shape)}")
         skips = []
@@ -75,6 +96,15 @@ class PoseUNet(nn.Module):
         xi = self.head(x)
         if self.head_kind == "pose":
             xi = twist_of(xi[:, :3], xi[:, 3:])
+        return xi, skips
+
+    def pose(self, x: torch.Tensor) -> torch.Tensor:
+        """Only ``ξ^c`` ``(B, 6)``: the encoder and the head, without the decoder (the estimator in the loop)."""
+        return self._encode(x)[0]
+
+    def forward(self, x: torch.Tensor) -> PoseOutput:
+        xi, skips = self._encode(x)
+        x = skips[-1]
         for up, merge, skip in zip(self.up, self.merge, reversed(skips[:-1])):
             x = merge(torch.cat([up(x), skip], 1))
         y = self.out(x)
