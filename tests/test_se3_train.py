@@ -59,7 +59,8 @@ def test_the_motion_start_fits_the_accumulated_motions_first_and_resumes_bit_for
     lines = (straight / "metrics.csv").read_text().splitlines()
     header = lines[0].split(",")
     first, second = (dict(zip(header, r.split(","))) for r in lines[1:])
-    assert first["supervised"] != "" and first["photo"] == "" and second["supervised"] == "" and second["photo"] != ""
+    assert first["target"] != "" and float(first["photo"]) == 0 and float(first["auto"]) > 0  # the decoder learns meanwhile
+    assert second["target"] == "" and float(second["photo"]) > 0
     with np.load(straight / "motion_poses.npz") as z:
         assert sorted(z.files) == ["demo_0", "demo_1", "demo_2"] and z["demo_0"].shape[1:] == (4, 4)
     train_se3({**cfg, "out": str(tmp_path / "b"), "epochs": 1})

@@ -66,7 +66,7 @@ QUICK = DemoBudget(n_images=12, size=48, train=(("epochs", 1), ("train_pairs_per
                    dagger=(("starts", 2), ("steps", 6), ("every", 2), ("epochs", 1), ("pairs", 16)), episodes=2, max_steps=15, online_max_steps=20,
                    seed002_size=(32, 64), seed002_frames=150, seed002_fps=5.0,  # 10 s per flip: joint speeds within limits
                    seed002_train=(("epochs", 1), ("input_size", [32, 64]), ("width", 4), ("levels", 2), ("hidden", 16),
-                                  ("pairs_per_epoch", 12), ("batch_size", 6)))
+                                  ("pairs_per_epoch", 12), ("batch_size", 6), ("init_steps", 20)))
 
 
 #: The laws of the label-law check, by loop controller name.

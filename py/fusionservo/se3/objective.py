@@ -30,13 +30,23 @@ class LossWeights:
     margin: float = 0.02
 
 
+def pose_regression(g: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """``‖t̂ − t‖² + 0.1·‖R̂ − R‖²_F`` per pose ``(..., 4, 4)``, averaged: the supervised control's loss
+    and the motion start's (against the accumulated pair motions)."""
+    return (((g[..., :3, 3] - target[..., :3, 3]) ** 2).sum(-1)
+            + 0.1 * ((g[..., :3, :3] - target[..., :3, :3]) ** 2).sum((-1, -2))).mean()
+
+
 def siamese_loss(model: PoseUNet, rgb: torch.Tensor, depth: torch.Tensor, mask: torch.Tensor, K: torch.Tensor,
-                 weights: LossWeights = LossWeights(), warp_depth: str = "completed") -> tuple[torch.Tensor, dict[str, float]]:
+                 weights: LossWeights = LossWeights(), warp_depth: str = "completed",
+                 targets: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, float]]:
     """The weighted loss of a batch of pairs and its terms: ``rgb`` ``(B, 2, H, W, 3)`` uint8,
     ``depth`` ``(B, 2, H, W)`` metres (NaN lost), ``mask`` ``(B, 2, H, W)`` bool (the object),
     frame 0 at t and frame 1 at t+1. ``warp_depth="completed"`` back-projects the network's
     completed depth in eqs. 2–6 (the seed's); ``"sensor"`` the measured one, its missing pixels
-    left out of eqs. 5–6."""
+    left out of eqs. 5–6. ``targets`` ``(B, 2, 4, 4)``: poses to regress both frames' onto
+    (:func:`pose_regression`, the term ``target``) beside the weighted terms; terms of weight 0
+    are not computed."""
     if warp_depth not in WARP_DEPTHS:
         raise ValueError(f"warp_depth must be one of {WARP_DEPTHS}, got {warp_depth!r}")
     if rgb.ndim != 5 or rgb.shape[1] != 2 or depth.shape != rgb.shape[:4] or mask.shape != rgb.shape[:4]:
@@ -47,12 +57,18 @@ def siamese_loss(model: PoseUNet, rgb: torch.Tensor, depth: torch.Tensor, mask: 
     poses = tuple(se3_exp(o.xi) for o in outs)
     K = K.to(torch.float32)
     warped = tuple(o.depth for o in outs) if warp_depth == "completed" else (depth[:, 0].float(), depth[:, 1].float())
-    photo, consis = pair_losses(images, warped, (mask[:, 0], mask[:, 1]), poses, K)
-    vol = sum(volume_loss(g[:, :3, 3], *volume_box(depth[:, i].float(), mask[:, i], K, weights.margin))
-              for i, g in enumerate(poses))
+    zero = torch.zeros((), dtype=torch.float32)
+    photo, consis = (pair_losses(images, warped, (mask[:, 0], mask[:, 1]), poses, K) if weights.photo or weights.consis
+                     else (zero, zero))
+    vol = (sum(volume_loss(g[:, :3, 3], *volume_box(depth[:, i].float(), mask[:, i], K, weights.margin))
+               for i, g in enumerate(poses)) if weights.volume else zero)
     auto = sum(autoencoder_loss(images[i], outs[i].rgb) for i in (0, 1))
     dep = sum(depth_loss(depth[:, i].float(), outs[i].depth) for i in (0, 1))
     total = (weights.photo * photo + weights.consis * consis + weights.volume * vol + weights.auto * auto
              + weights.depth * dep)
-    parts = {"photo": photo, "consis": consis, "volume": vol, "auto": auto, "depth": dep, "total": total}
+    parts = {"photo": photo, "consis": consis, "volume": vol, "auto": auto, "depth": dep}
+    if targets is not None:
+        parts["target"] = pose_regression(torch.stack(poses, 1), targets)
+        total = total + parts["target"]
+    parts["total"] = total
     return total, {k: float(v.detach()) for k, v in parts.items()}

@@ -24,6 +24,7 @@ after each epoch, so ``--resume`` continues a killed run), ``model.pt`` (the fin
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -44,7 +45,7 @@ from ..learn.run_folder import RunError, load_pt, save_atomic
 from .lie import se3_exp
 from .losses import bench_loss
 from .network import HEADS, PoseUNet, network_input
-from .objective import WARP_DEPTHS, LossWeights, siamese_loss
+from .objective import WARP_DEPTHS, LossWeights, pose_regression, siamese_loss
 from .presets import PRESETS
 
 FORMAT_VERSION = 1
@@ -161,9 +162,8 @@ def motion_targets(run: Path, frames: list[dict], K: np.ndarray, steps: int, pro
 
 
 def supervised_loss(model: PoseUNet, rgb: torch.Tensor, depth: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
-    """The supervised control's loss on a batch of pairs: ``‖t̂ − t‖² + 0.1·‖R̂ − R‖²_F`` per frame, averaged."""
-    g = torch.stack([se3_exp(model(network_input(rgb[:, i], depth[:, i])).xi) for i in (0, 1)], 1)
-    return (((g[..., :3, 3] - true[..., :3, 3]) ** 2).sum(-1) + 0.1 * ((g[..., :3, :3] - true[..., :3, :3]) ** 2).sum((-1, -2))).mean()
+    """The supervised control's loss on a batch of pairs: :func:`.objective.pose_regression` of both frames."""
+    return pose_regression(torch.stack([se3_exp(model(network_input(rgb[:, i], depth[:, i])).xi) for i in (0, 1)], 1), true)
 
 
 def _ends(frames: list[dict]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -243,9 +243,14 @@ def _fit(cfg: dict, run: Path, demos: Demonstrations, state: dict | None, progre
         for a in tqdm(steps, desc=f"se3 epoch {epoch + 1}/{cfg['epochs']}", unit="batch", disable=not progress, leave=False):
             rows = pairs[order[a : a + cfg["batch_size"]]]
             rgb, depth, mask = _batch(frames, rows)
-            if cfg["mode"] == "supervised" or (targets is not None and epoch < cfg["init_epochs"]):
+            if cfg["mode"] == "supervised":
                 loss = supervised_loss(model, rgb, depth, _pair_poses(targets, rows))
                 parts = {"supervised": float(loss.detach()), "total": float(loss.detach())}
+            elif targets is not None and epoch < cfg["init_epochs"]:
+                # The motion start: the poses regressed onto the accumulated motions while the decoder
+                # learns its RGB and completed depth (label-free), so the warp has a depth when the motion terms start.
+                start = dataclasses.replace(weights, photo=0.0, consis=0.0, volume=0.0)
+                loss, parts = siamese_loss(model, rgb, depth, mask, Kt, start, cfg["warp_depth"], _pair_poses(targets, rows))
             else:
                 loss, parts = siamese_loss(model, rgb, depth, mask, Kt, weights, cfg["warp_depth"])
             if ends is not None:
