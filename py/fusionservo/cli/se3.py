@@ -56,9 +56,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     tr.add_argument("--max-gap", type=int, default=1,
                     help="pairs (t, t+k) for k up to this many frames (default 1: the seed's consecutive frames)")
     tr.add_argument("--init", choices=["motion", "none"], default="motion",
-                    help="motion: the first --init-epochs fit the poses accumulated from pair motions solved on the same "
-                         "losses (no labels; default); none: the seed's start, one constant pose")
-    tr.add_argument("--init-epochs", type=int, help="epochs of the motion start (default 10)")
+                    help="motion: the first --init-epochs fit the poses accumulated from pair motions solved on the seed's "
+                         "losses (no labels; default); none: the seed's start, one constant pose, and the seed's objective")
+    tr.add_argument("--init-epochs", type=int, help="epochs of the motion start, then the mode's objective (default: every epoch)")
     tr.add_argument("--init-steps", type=int, help="Adam steps per pair motion of the motion start (default 300)")
     tr.add_argument("--epochs", type=int, help="epochs (default: the preset's)")
     tr.add_argument("--lr", type=float, help="Adam learning rate (default: the preset's)")

@@ -8,11 +8,13 @@ to the preset's input size (area for RGB, nearest for depth and mask, ``K`` scal
 pixel corner). ``mode="supervised"`` is the control that needs labels: the squared error of each
 frame's predicted translation against the true ``cTo``'s plus 0.1 × that of its rotation matrix,
 nothing else (what the network can learn when the signal is not the question).
-``init="motion"`` (the default) trains the first ``init_epochs`` epochs with that same loss
-against poses that need no labels: each demonstration's pair motions solved on the seed's own
-losses and accumulated (:mod:`.relative_motion`, kept in ``RUN/motion_poses.npz``); then the
-mode's objective takes over. From one constant pose the seed's objective grows no rotation
-(``scripts/se3_free_poses.py``); from the accumulated motions it has the motion to refine.
+``init="motion"`` (the default) trains the first ``init_epochs`` epochs (default: all of them)
+with that same regression against poses that need no labels — each demonstration's pair motions
+solved on the seed's own losses and accumulated (:mod:`.relative_motion`, kept in
+``RUN/motion_poses.npz``) — beside the decoder's RGB and depth terms; the mode's objective
+takes over for the epochs after. From one constant pose the seed's objective grows no rotation
+(``scripts/se3_free_poses.py``), and after a motion start it undoes the rotation the network had
+learned (docs/guide/demos.md): hence the default.
 ``mode="self"`` uses the losses of :mod:`.objective` only; ``mode="semi"`` adds
 the benchmark loss (eq. 11) on the two end frames of each demonstration, whose world poses are
 taken as known (seed 002 §IV.B). A run folder holds ``se3.json`` (the resolved config and what
@@ -53,7 +55,7 @@ META = "se3.json"
 MODES = ("self", "semi", "supervised")
 INITS = ("motion", "none")
 DEFAULTS = {"demos": None, "out": None, "mode": "self", "preset": "cpu", "seed": 0, "bench_weight": 10.0, "head": "twist",
-            "warp_depth": "completed", "max_gap": 1, "init": "motion", "init_epochs": 10, "init_steps": 300,
+            "warp_depth": "completed", "max_gap": 1, "init": "motion", "init_epochs": None, "init_steps": 300,
             "weights": asdict(LossWeights()), **PRESETS["cpu"]}
 RUNTIME = ("resume", "progress")
 
@@ -86,8 +88,10 @@ def resolve(config: Mapping) -> dict:
     if cfg["init"] not in INITS:
         raise ValueError(f"init must be 'motion' (start from the accumulated pair motions) or 'none', got {cfg['init']!r}")
     for key, least in (("init_epochs", 0), ("init_steps", 1)):
-        if isinstance(cfg[key], bool) or not isinstance(cfg[key], int) or cfg[key] < least:
-            raise ValueError(f"{key} must be an integer ≥ {least}, got {cfg[key]!r}")
+        if (cfg[key] is not None or key != "init_epochs") and (isinstance(cfg[key], bool) or not isinstance(cfg[key], int)
+                                                              or cfg[key] < least):
+            raise ValueError(f"{key} must be an integer ≥ {least}{' or None (every epoch)' if key == 'init_epochs' else ''}, "
+                             f"got {cfg[key]!r}")
     if isinstance(cfg["max_gap"], bool) or not isinstance(cfg["max_gap"], int) or cfg["max_gap"] < 1:
         raise ValueError(f"max_gap (frames between a pair's two frames, at most) must be an integer ≥ 1, got {cfg['max_gap']!r}")
     return cfg
@@ -224,7 +228,8 @@ def _fit(cfg: dict, run: Path, demos: Demonstrations, state: dict | None, progre
     weights = LossWeights(**cfg["weights"])
     ends = _ends(frames) if cfg["mode"] == "semi" else None
     targets = true_poses(frames) if cfg["mode"] == "supervised" else None
-    if targets is None and cfg["init"] == "motion" and cfg["init_epochs"]:
+    start_epochs = cfg["epochs"] if cfg["init_epochs"] is None else cfg["init_epochs"]
+    if targets is None and cfg["init"] == "motion" and start_epochs:
         targets = motion_targets(run, frames, K, cfg["init_steps"], progress)
     history, start = [], 0
     if state is not None:
@@ -246,7 +251,7 @@ def _fit(cfg: dict, run: Path, demos: Demonstrations, state: dict | None, progre
             if cfg["mode"] == "supervised":
                 loss = supervised_loss(model, rgb, depth, _pair_poses(targets, rows))
                 parts = {"supervised": float(loss.detach()), "total": float(loss.detach())}
-            elif targets is not None and epoch < cfg["init_epochs"]:
+            elif targets is not None and epoch < start_epochs:
                 # The motion start: the poses regressed onto the accumulated motions while the decoder
                 # learns its RGB and completed depth (label-free), so the warp has a depth when the motion terms start.
                 start = dataclasses.replace(weights, photo=0.0, consis=0.0, volume=0.0)
