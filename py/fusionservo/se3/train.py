@@ -87,11 +87,11 @@ def resolve(config: Mapping) -> dict:
         raise ValueError("epochs and batch_size must be ≥ 1 and lr > 0")
     if cfg["init"] not in INITS:
         raise ValueError(f"init must be 'motion' (start from the accumulated pair motions) or 'none', got {cfg['init']!r}")
-    for key, least in (("init_epochs", 0), ("init_steps", 1)):
-        if (cfg[key] is not None or key != "init_epochs") and (isinstance(cfg[key], bool) or not isinstance(cfg[key], int)
-                                                              or cfg[key] < least):
-            raise ValueError(f"{key} must be an integer ≥ {least}{' or None (every epoch)' if key == 'init_epochs' else ''}, "
-                             f"got {cfg[key]!r}")
+    whole = lambda v, least: not isinstance(v, bool) and isinstance(v, int) and v >= least  # noqa: E731
+    if cfg["init_epochs"] is not None and not whole(cfg["init_epochs"], 0):
+        raise ValueError(f"init_epochs must be an integer ≥ 0 or None (every epoch), got {cfg['init_epochs']!r}")
+    if not whole(cfg["init_steps"], 1):
+        raise ValueError(f"init_steps must be an integer ≥ 1, got {cfg['init_steps']!r}")
     if isinstance(cfg["max_gap"], bool) or not isinstance(cfg["max_gap"], int) or cfg["max_gap"] < 1:
         raise ValueError(f"max_gap (frames between a pair's two frames, at most) must be an integer ≥ 1, got {cfg['max_gap']!r}")
     return cfg
@@ -254,8 +254,8 @@ def _fit(cfg: dict, run: Path, demos: Demonstrations, state: dict | None, progre
             elif targets is not None and epoch < start_epochs:
                 # The motion start: the poses regressed onto the accumulated motions while the decoder
                 # learns its RGB and completed depth (label-free), so the warp has a depth when the motion terms start.
-                start = dataclasses.replace(weights, photo=0.0, consis=0.0, volume=0.0)
-                loss, parts = siamese_loss(model, rgb, depth, mask, Kt, start, cfg["warp_depth"], _pair_poses(targets, rows))
+                decoder_only = dataclasses.replace(weights, photo=0.0, consis=0.0, volume=0.0)
+                loss, parts = siamese_loss(model, rgb, depth, mask, Kt, decoder_only, cfg["warp_depth"], _pair_poses(targets, rows))
             else:
                 loss, parts = siamese_loss(model, rgb, depth, mask, Kt, weights, cfg["warp_depth"])
             if ends is not None:
