@@ -1,5 +1,7 @@
 """Imitation by the UR5 (issue 15 item 2): tracking the nominal object trajectory within 2 mm /
-0.5°, and stopping with a reason where the plan is unreachable or collides."""
+0.5°, retiming steps too fast for the wrist, correcting a grasp error in a closed loop, the
+registered comparison of trajectories, the episode log, and stopping with a reason where the
+plan is unreachable or collides."""
 
 from __future__ import annotations
 
@@ -11,7 +13,7 @@ import pytest
 from fusionservo import geometry as g
 from fusionservo.cli import main
 from fusionservo.data.demos import DemoSettings, generate_demos
-from fusionservo.imitation import Workcell, imitate, pose_errors, track
+from fusionservo.imitation import Workcell, imitate, pose_errors, registered_errors, track, track_closed_loop
 
 #: CONVENTIONS "UR5 (CB3), standard DH": the independent reference for the executed poses.
 DH_D = [0.089159, 0, 0, 0.10915, 0.09465, 0.0823]
@@ -48,7 +50,9 @@ def test_ground_truth_imitation_tracks_the_nominal_within_2_mm_and_half_a_degree
     assert np.ptp(saved["joints"][:, 5]) > 1.9 * np.pi
     # 50 samples per demonstration: the box turns up to ≈ 0.3 rad between samples
     assert all(e["position_m"] < 0.01 and e["rotation_rad"] < 0.1 for e in s["errors"]["vs_demonstrations"])
-    assert {p.name for p in (tmp_path / "out").iterdir()} == {"summary.json", "trajectory.npz", "object_pose.png", "joints.png"}
+    assert {p.name for p in (tmp_path / "out").iterdir()} == {"summary.json", "trajectory.npz", "episode.mcap", "object_pose.png",
+                                                              "joints.png"}
+    assert s["duration_s"]["executed"] >= s["duration_s"]["nominal"] - 1e-9
 
 
 def _resting_box(n: int) -> np.ndarray:
@@ -93,7 +97,7 @@ def test_cli_writes_the_summary_and_refuses_to_overwrite(demos, tmp_path, capsys
     out = tmp_path / "cli"
     assert main(["imitate", "--demos", str(demos), "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["source"] == "ground truth" and summary["stop"] is None and summary["final"]["position_m"] < 2e-3
+    assert summary["source"] == "ground truth" and summary["stop"] is None and summary["final"]["vs_nominal"]["position_m"] < 2e-3
     capsys.readouterr()
     assert main(["imitate", "--demos", str(demos), "--out", str(out)]) != 0
     assert "--overwrite" in capsys.readouterr().err
@@ -103,3 +107,100 @@ def test_cli_writes_the_summary_and_refuses_to_overwrite(demos, tmp_path, capsys
     assert main(["imitate", "--demos", str(demos), "--out", str(other), "--overwrite"]) == 2
     assert "files that are not a fusionservo imitation" in capsys.readouterr().err
     assert (other / "notes.txt").read_text() == "the user's"
+
+
+def _rolling_box_in_the_air(n: int, rate: float) -> np.ndarray:
+    """The box 0.15 m above the table, sliding 4 cm along x while it rolls ``rate`` rad per step about x."""
+    return np.stack([g.pose_to_matrix([0.04 * i / n, 0.0, 0.15, rate * i, 0.0, 0.0]) for i in range(n)])
+
+
+def test_a_step_too_fast_for_the_wrist_is_retimed_or_stops_the_motion():
+    poses = _rolling_box_in_the_air(20, 0.2)  # 6 rad/s of roll at 30 fps: joint 6 alone turns it
+    ex = track(poses)
+    assert ex.complete
+    steps = np.diff(ex.times)
+    fastest = np.abs(np.diff(ex.joints, axis=0)).max(1)
+    assert np.allclose(steps, np.maximum(1 / 30, fastest / np.pi)) and steps.min() > 1.5 / 30
+    strict = Workcell(tracking={**Workcell().tracking, "retime": False})
+    stopped = track(poses, strict)
+    assert len(stopped.joints) == 1 and "above the limit" in stopped.stop
+
+
+def _noisy_truth(sigma: tuple[float, float], seed: int = 0):
+    rng = np.random.default_rng(seed)
+
+    def observe(step: int, g_wo: np.ndarray) -> np.ndarray:
+        return g_wo @ g.se3_exp(np.r_[sigma[0] * rng.standard_normal(3), sigma[1] * rng.standard_normal(3)])
+
+    return observe
+
+
+def test_the_closed_loop_removes_a_grasp_error_the_open_loop_keeps():
+    poses = _rolling_box_in_the_air(150, 0.01)
+    cell = Workcell(grasp_error=g.pose_to_matrix([0.02, 0.0, 0.01, 0.0, np.radians(5), 0.0]))
+    opened = track(poses, cell)
+    assert opened.complete
+    dp, angle = pose_errors(opened.object_poses, poses)
+    assert dp.min() > 0.015 and angle.min() > np.radians(4.5)  # the open loop cannot see the hold
+    closed = track_closed_loop(poses, _noisy_truth((0.003, 0.01)), cell, warmup=10)
+    assert closed.complete and closed.used.all()
+    dp, angle = pose_errors(closed.grasps[-1:], cell.true_grasp[None])
+    assert dp[0] < 2e-3 and angle[0] < np.radians(0.5)
+    dp, angle = pose_errors(closed.object_poses[-30:], poses[-30:])
+    assert dp.max() < 3e-3 and angle.max() < np.radians(0.6)
+    # an estimate beyond the gate never counts: the loop then keeps the assumed grasp
+    wild = track_closed_loop(poses[:20], lambda step, g_wo: g_wo @ g.pose_to_matrix([0.3, 0, 0, 0, 0, 0]), cell, warmup=0)
+    assert not wild.used.any() and np.allclose(wild.grasps, cell.g_oe)
+    with pytest.raises(ValueError, match="observer must return a finite 4×4"):
+        track_closed_loop(poses[:5], lambda step, g_wo: np.full((4, 4), np.nan), cell)
+    with pytest.raises(ValueError, match="warmup"):
+        track_closed_loop(poses[:5], _noisy_truth((0, 0)), cell, warmup=-1)
+
+
+def test_registered_errors_compare_trajectories_through_their_demonstrations():
+    truth = _rolling_box_in_the_air(30, 0.05)
+    late = np.concatenate([truth[:1], truth[:-1]])  # the same poses one hidden step later
+    samples = np.arange(0, 29, 2)
+    e = registered_errors(late, [samples + 1], truth, [samples])
+    assert e["position_m"] < 1e-12 and e["rotation_rad"] < 1e-12
+    assert pose_errors(late, truth)[1].max() > 0.04  # step by step they differ by a step's roll
+    assert registered_errors(late, [samples + 1], truth, [samples], steps=1) is None
+    with pytest.raises(ValueError, match="same demonstrations"):
+        registered_errors(late, [samples], truth, [samples[:-1]])
+
+
+def test_imitating_estimates_equal_to_the_truth_matches_the_truths_imitation_and_logs_it(demos, tmp_path):
+    from mcap.reader import make_reader
+
+    from fusionservo.data.demos import load_demos
+
+    d = load_demos(demos)
+    run = tmp_path / "run"
+    run.mkdir()
+    np.savez(run / "motion_poses.npz", **{f"demo_{k}": np.linalg.inv(x.g_wc) @ np.asarray(x.object_poses)[:, 0]
+                                         for k, x in enumerate(d.demos)})
+    s = imitate(demos, tmp_path / "out", model=run, estimates="motion", image_every=10)
+    assert s["stop"] is None and "accumulated pair motions" in s["source"]
+    e = s["errors"]
+    assert e["nominal_vs_truth"]["position_m"] < 1e-9 and e["nominal_vs_truth"]["rotation_rad"] < 1e-9
+    assert e["executed_vs_truth"]["position_m"] < 2e-3 and e["executed_vs_truth"]["rotation_rad"] < np.radians(0.5)
+    assert s["final"]["vs_truth"]["position_m"] < 2e-3
+    with open(tmp_path / "out" / "episode.mcap", "rb") as f:
+        messages = [(c.topic, json.loads(m.data)) for _, c, m in make_reader(f).iter_messages()]
+    topics = [t for t, _ in messages]
+    n = s["tracked"]
+    assert topics.count("/object/pose") == topics.count("/robot/joint_states") == n
+    assert topics.count("/camera/image") == topics.count("/camera/depth") == -(-n // 10)
+    assert "/object/estimate" not in topics
+    depth = next(m for t, m in messages if t == "/camera/depth")
+    h, w = d.meta["size"]
+    assert (depth["encoding"], depth["width"], depth["height"], depth["step"]) == ("32FC1", w, h, 4 * w)
+    joints = [m for t, m in messages if t == "/robot/joint_states"]
+    saved = np.load(tmp_path / "out" / "trajectory.npz")
+    assert np.allclose([m["positions"] for m in joints], saved["joints"])
+    with pytest.raises(ValueError, match="motion_poses.npz not found"):
+        imitate(demos, tmp_path / "again", model=tmp_path, estimates="motion")
+    with pytest.raises(ValueError, match="closed loop needs"):
+        imitate(demos, tmp_path / "again", closed_loop=True)
+    with pytest.raises(ValueError, match="estimates must be one of"):
+        imitate(demos, tmp_path / "again", model=run, estimates="magic")

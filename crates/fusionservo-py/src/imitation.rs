@@ -5,15 +5,16 @@ use crate::batch::Rows;
 use crate::convert::{dict, item, mat4_from_values, unsigned, value_error};
 use crate::geometry::f64_2d;
 use fusionservo_core::{Mat4, Vec3};
-use fusionservo_sim::tracking::{track, TrackingConfig};
+use fusionservo_sim::tracking::{track, track_from, TrackingConfig};
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 /// The keys of `ur5_track`'s settings dict, all optional (missing or `None`: the Rust default).
-const SETTINGS: [&str; 14] = [
+const SETTINGS: [&str; 15] = [
     "dt",
+    "retime",
     "joint_min",
     "joint_max",
     "joint_speed_max",
@@ -38,6 +39,7 @@ fn config(obj: &Bound<'_, PyAny>) -> PyResult<TrackingConfig> {
     c.joint_min = six("joint_min")?.unwrap_or(c.joint_min);
     c.joint_max = six("joint_max")?.unwrap_or(c.joint_max);
     c.joint_speed_max = number("joint_speed_max")?.unwrap_or(c.joint_speed_max);
+    c.retime = item::<bool>(d, "settings", "retime", "a bool")?.unwrap_or(c.retime);
     c.damping = number("damping")?.unwrap_or(c.damping);
     if let Some(n) = item::<i128>(d, "settings", "iterations", "an integer ≥ 1")? {
         c.iterations = unsigned(n, "settings['iterations']")?;
@@ -58,19 +60,33 @@ fn config(obj: &Bound<'_, PyAny>) -> PyResult<TrackingConfig> {
     Ok(c)
 }
 
-/// Tracks base→flange poses `targets` (N×16, row-major 4×4) with the UR5; returns
-/// `{"joints": M×6, "stop": reason or None}` with `M ≤ N` the poses tracked.
+/// Tracks base→flange poses `targets` (N×16, row-major 4×4) with the UR5, from an IK start or
+/// from the joints `start` (then reasons count poses from `start_index`); returns `{"joints": M×6, "times": M (s), "stop": reason or None}`
+/// with `M ≤ N` the poses tracked.
 #[pyfunction]
-fn ur5_track<'py>(py: Python<'py>, targets: &Bound<'py, PyAny>, settings: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyDict>> {
+#[pyo3(signature = (targets, settings, start=None, start_index=0))]
+fn ur5_track<'py>(
+    py: Python<'py>,
+    targets: &Bound<'py, PyAny>,
+    settings: &Bound<'py, PyAny>,
+    start: Option<[f64; 6]>,
+    start_index: usize,
+) -> PyResult<Bound<'py, PyDict>> {
     let c = config(settings)?;
     let array = f64_2d(targets, "targets")?;
     let rows = Rows::new(&array, "targets", &[16])?;
     let poses: Vec<Mat4> = (0..array.shape()[0]).map(|i| Mat4::from_row_slice(rows.row(i))).collect();
-    let tracked = py.detach(|| track(&poses, &c)).map_err(value_error)?;
+    let tracked = py
+        .detach(|| match start {
+            Some(q) => track_from(&q, &poses, start_index, &c),
+            None => track(&poses, &c),
+        })
+        .map_err(value_error)?;
     let flat: Vec<f64> = tracked.joints.iter().flatten().copied().collect();
     let joints = Array2::from_shape_vec((tracked.joints.len(), 6), flat).map_err(value_error)?;
     let out = PyDict::new(py);
     out.set_item("joints", joints.into_pyarray(py))?;
+    out.set_item("times", tracked.times.into_pyarray(py))?;
     out.set_item("stop", tracked.stop)?;
     Ok(out)
 }

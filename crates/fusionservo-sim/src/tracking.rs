@@ -5,7 +5,9 @@
 //! the multiple of 2π that fits it (the kinematics and collisions repeat every 2π per joint).
 //!
 //! The first failed check ends the path: the result holds the joints of every step that passed
-//! and the reason, so no step beyond a failure is ever returned.
+//! and the reason, so no step beyond a failure is ever returned. With `retime`, a step whose
+//! fastest joint would pass the speed limit in `dt` is given the time that joint needs at the
+//! limit instead of ending the path: the poses are the same, reached later.
 
 use crate::collision::{CollisionConfig, CollisionWorld};
 use crate::robot::default_hand_eye;
@@ -25,6 +27,9 @@ pub struct TrackingConfig {
     pub joint_max: [f64; 6],
     /// Largest joint speed (rad/s). Default π (CONVENTIONS).
     pub joint_speed_max: f64,
+    /// Stretch a step too fast for `joint_speed_max` to the time its fastest joint needs at that
+    /// speed instead of stopping there. Default false.
+    pub retime: bool,
     /// DLS damping μ of the Newton steps. Default 1e-4 (as the IK's): bounded steps near a
     /// singularity, a negligible bias near a regular solution.
     pub damping: f64,
@@ -50,6 +55,7 @@ impl Default for TrackingConfig {
             joint_min: [-TAU; 6],
             joint_max: [TAU; 6],
             joint_speed_max: PI,
+            retime: false,
             damping: 1e-4,
             iterations: 20,
             position_tolerance: 2e-3,
@@ -94,11 +100,14 @@ impl TrackingConfig {
 }
 
 /// What [`track`] executed: the joints of every step that passed every check, in order from
-/// the first pose, and why it stopped early (`None` when every pose was tracked).
+/// the first pose, when each was reached, and why it stopped early (`None` when every pose was
+/// tracked).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Tracked {
     /// Joint positions (rad) of the tracked poses `0 … joints.len() − 1`.
     pub joints: Vec<[f64; 6]>,
+    /// When each tracked pose is reached (s, the first at 0): `dt` apart, more where retimed.
+    pub times: Vec<f64>,
     /// The reason the path ends before the last pose, naming the pose index.
     pub stop: Option<String>,
 }
@@ -145,7 +154,7 @@ fn check_step(index: usize, q: &[f64; 6], previous: &[f64; 6], target: &Mat4, co
     }
     if let Some(i) = (0..6).max_by(|&a, &b| (q[a] - previous[a]).abs().total_cmp(&(q[b] - previous[b]).abs())) {
         let speed = (q[i] - previous[i]).abs() / config.dt;
-        if speed > config.joint_speed_max {
+        if speed > config.joint_speed_max && !config.retime {
             return Some(format!(
                 "pose {index}: joint {} would turn at {speed:.2} rad/s, above the limit {:.2} rad/s",
                 i + 1,
@@ -161,17 +170,29 @@ fn check_step(index: usize, q: &[f64; 6], previous: &[f64; 6], target: &Mat4, co
 }
 
 /// Follows `targets` from the start joints `q0` (which passed its checks) until a check fails.
-fn follow(q0: [f64; 6], targets: &[Mat4], config: &TrackingConfig, world: &mut CollisionWorld) -> Tracked {
-    let mut joints = vec![q0];
+/// Reasons name pose `index` as `first_index + index`.
+fn follow(q0: [f64; 6], targets: &[Mat4], first_index: usize, config: &TrackingConfig, world: &mut CollisionWorld) -> Tracked {
+    let (mut joints, mut times) = (vec![q0], vec![0.0]);
     for (index, target) in targets.iter().enumerate().skip(1) {
         let previous = joints[joints.len() - 1];
         let q = newton(&previous, target, config);
-        if let Some(reason) = check_step(index, &q, &previous, target, config, world) {
-            return Tracked { joints, stop: Some(reason) };
+        if let Some(reason) = check_step(first_index + index, &q, &previous, target, config, world) {
+            return Tracked { joints, times, stop: Some(reason) };
         }
+        times.push(times[times.len() - 1] + step_time(&q, &previous, config));
         joints.push(q);
     }
-    Tracked { joints, stop: None }
+    Tracked { joints, times, stop: None }
+}
+
+/// The time of the step `previous → q`: `dt`, or with `retime` what its fastest joint needs at the speed limit if longer.
+fn step_time(q: &[f64; 6], previous: &[f64; 6], config: &TrackingConfig) -> f64 {
+    let widest = q.iter().zip(previous).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    if config.retime {
+        config.dt.max(widest / config.joint_speed_max)
+    } else {
+        config.dt
+    }
 }
 
 /// Shifts each joint of the path by the multiple of 2π that keeps it within its limits (the one
@@ -189,6 +210,7 @@ fn fit_limits(mut tracked: Tracked, config: &TrackingConfig) -> Tracked {
             let fits = |k: f64| min <= l + k * TAU && h + k * TAU <= max;
             let Some(k) = [k0, k0 - 1.0, k0 + 1.0].into_iter().find(|&k| fits(k)) else {
                 tracked.joints.truncate(index);
+                tracked.times.truncate(index);
                 tracked.stop = Some(format!(
                     "pose {index}: joint {} would sweep [{l:.3}, {h:.3}] rad, {:.3} rad, more than its range [{min:.3}, {max:.3}] \
                      holds (up to 2π shifts)",
@@ -213,11 +235,37 @@ fn apply(mut tracked: Tracked, shift: &[f64; 6]) -> Tracked {
     tracked
 }
 
-/// Tracks the base→flange poses `targets`: every IK solution of the first pose that is
-/// collision-free and above the manipulability floor is followed in turn (best manipulability
-/// first) until one tracks every pose; otherwise the one that got furthest is returned with its
-/// reason. An error only for invalid input (non-finite or non-rigid targets, bad settings).
-pub fn track(targets: &[Mat4], config: &TrackingConfig) -> Result<Tracked, String> {
+/// Tracks the base→flange poses `targets` from the joints `start` (which must hold the first
+/// pose): no IK search and no 2π shifts, so a closed loop can go on from where the arm stands; a
+/// joint outside its limits ends the path like any other failed check. Reasons name the poses
+/// from `first_index` (the index of `targets[0]` in the caller's whole path).
+pub fn track_from(start: &[f64; 6], targets: &[Mat4], first_index: usize, config: &TrackingConfig) -> Result<Tracked, String> {
+    check_targets(targets, config)?;
+    if start.iter().any(|q| !q.is_finite()) {
+        return Err(format!("start joints must be finite, got {start:?}"));
+    }
+    let mut world = CollisionWorld::new(&config.collision, &config.hand_eye)?;
+    if let Some(why) = check_step(first_index, start, start, &targets[0], config, &mut world) {
+        return Ok(Tracked { joints: Vec::new(), times: Vec::new(), stop: Some(why) });
+    }
+    let mut tracked = follow(*start, targets, first_index, config, &mut world);
+    let outside = |q: &[f64; 6]| (0..6).find(|&i| !(config.joint_min[i] <= q[i] && q[i] <= config.joint_max[i]));
+    if let Some((index, i)) = tracked.joints.iter().enumerate().find_map(|(k, q)| outside(q).map(|i| (k, i))) {
+        let q = tracked.joints[index][i];
+        tracked.joints.truncate(index);
+        tracked.times.truncate(index);
+        tracked.stop = Some(format!(
+            "pose {}: joint {} at {q:.3} rad leaves its range [{:.3}, {:.3}]",
+            first_index + index,
+            i + 1,
+            config.joint_min[i],
+            config.joint_max[i]
+        ));
+    }
+    Ok(tracked)
+}
+
+fn check_targets(targets: &[Mat4], config: &TrackingConfig) -> Result<(), String> {
     config.validate()?;
     if targets.is_empty() {
         return Err("need at least one target pose, got 0".into());
@@ -225,6 +273,15 @@ pub fn track(targets: &[Mat4], config: &TrackingConfig) -> Result<Tracked, Strin
     for (i, t) in targets.iter().enumerate() {
         check_rigid(t).map_err(|e| format!("target pose {i}: {e}"))?;
     }
+    Ok(())
+}
+
+/// Tracks the base→flange poses `targets`: every IK solution of the first pose that is
+/// collision-free and above the manipulability floor is followed in turn (best manipulability
+/// first) until one tracks every pose; otherwise the one that got furthest is returned with its
+/// reason. An error only for invalid input (non-finite or non-rigid targets, bad settings).
+pub fn track(targets: &[Mat4], config: &TrackingConfig) -> Result<Tracked, String> {
+    check_targets(targets, config)?;
     let mut world = CollisionWorld::new(&config.collision, &config.hand_eye)?;
     let starts = inverse_solutions(&targets[0], &ik_seeds(), &IkOptions::default());
     let mut rejected = Vec::new();
@@ -234,7 +291,7 @@ pub fn track(targets: &[Mat4], config: &TrackingConfig) -> Result<Tracked, Strin
             rejected.push(why);
             continue;
         }
-        let tracked = fit_limits(follow(*q, targets, config, &mut world), config);
+        let tracked = fit_limits(follow(*q, targets, 0, config, &mut world), config);
         if tracked.stop.is_none() {
             return Ok(tracked);
         }
@@ -246,6 +303,7 @@ pub fn track(targets: &[Mat4], config: &TrackingConfig) -> Result<Tracked, Strin
         let p = translation(&targets[0]);
         Tracked {
             joints: Vec::new(),
+            times: Vec::new(),
             stop: Some(format!(
                 "pose 0 unreachable: {} IK solutions for the flange at ({:.3}, {:.3}, {:.3}) m in the base frame{}{}",
                 starts.len(),
@@ -297,5 +355,37 @@ mod tests {
         let tracked = track(&path(5, 0.01), &config).unwrap();
         assert_eq!(tracked.joints.len(), 1);
         assert!(tracked.stop.unwrap().contains("above the limit"));
+    }
+
+    #[test]
+    fn tracking_from_given_joints_goes_on_from_them_and_stops_at_a_limit() {
+        let targets = path(10, 0.01);
+        let tracked = track_from(&Q, &targets, 0, &TrackingConfig::default()).unwrap();
+        assert_eq!(tracked.stop, None);
+        for (i, q) in tracked.joints.iter().enumerate() {
+            assert!(q.iter().zip(Q).all(|(a, b)| (a - b - 0.01 * i as f64).abs() < 1e-6), "{q:?}");
+        }
+        let mut config = TrackingConfig::default();
+        config.joint_max[5] = 0.245;
+        let stopped = track_from(&Q, &targets, 100, &config).unwrap();
+        assert_eq!(stopped.joints.len(), 5);
+        assert!(stopped.stop.unwrap().starts_with("pose 105: joint 6"));
+        assert!(track_from(&[f64::NAN; 6], &targets, 0, &config).is_err());
+        let elsewhere = track_from(&[0.0; 6], &targets, 7, &TrackingConfig::default()).unwrap();
+        assert!(elsewhere.joints.is_empty() && elsewhere.stop.unwrap().starts_with("pose 7 not reached"));
+    }
+
+    #[test]
+    fn retiming_a_fast_path_tracks_it_at_the_speed_limit() {
+        let config = TrackingConfig { dt: 0.001, retime: true, ..TrackingConfig::default() };
+        let tracked = track(&path(5, 0.01), &config).unwrap();
+        assert_eq!(tracked.stop, None);
+        // every joint turns 0.01 rad per step: 0.01/π s at the limit, not the 1 ms asked for
+        for w in tracked.times.windows(2) {
+            assert!((w[1] - w[0] - 0.01 / PI).abs() < 1e-6, "{:?}", tracked.times);
+        }
+        let slow = TrackingConfig { dt: 0.1, retime: true, ..TrackingConfig::default() };
+        let times = track(&path(5, 0.01), &slow).unwrap().times;
+        assert!(times.iter().enumerate().all(|(i, t)| (t - 0.1 * i as f64).abs() < 1e-12), "{times:?}");
     }
 }

@@ -358,8 +358,13 @@ class Demonstrations:
     def scene(self, demo: int, frame: int) -> MeshScene:
         """The scene of ``frame`` of ``demo`` with its ground-truth object poses (renders it again)."""
         d = self.demos[demo]
+        return self.scene_at(d.object_poses[frame], d.g_wc)
+
+    def scene_at(self, poses: np.ndarray, g_wc: np.ndarray) -> MeshScene:
+        """The task's scene with its objects at ``poses`` (``M×4×4`` ``wTo``, in ``objects`` order),
+        its reference camera at ``g_wc``."""
         table, meshes = self._meshes
-        return _scene(table, meshes, d.object_poses[frame], self.K, tuple(self.meta["size"]), d.g_wc)
+        return _scene(table, meshes, poses, self.K, tuple(self.meta["size"]), g_wc)
 
 
 def load_demos(root: str | os.PathLike) -> Demonstrations:

@@ -4,14 +4,19 @@ Demonstrations' object trajectories in the world frame (ground truth, or the se(
 estimates moved to the world by ``g_wc = g_wr·g_rc``) → :func:`fusionservo.trajectory.learn_poses`
 → the nominal ``g_wo(t)`` → the UR5 at a new base pose holds the object (grasp ``g_oe``) and
 tracks ``g_we(t) = g_wo(t)·g_oe`` (Rust: IK start, damped least squares, joint limits, rapier
-collisions; it stops with a reason rather than move wrongly). Modules: ``workcell`` (base pose,
-mount, grasp, collision settings), ``track`` (the tracking), ``errors`` (pose errors),
-``sources`` (ground truth or network), ``plot``, ``run`` (``fusionservo imitate``).
+collisions; a step too fast for the wrist is retimed; it stops with a reason rather than move
+wrongly), open loop or closed loop (a camera's network estimates of the held object correct the
+grasp). Modules: ``workcell`` (base pose, mount, grasp, collision settings), ``track`` (the
+tracking, open and closed loop), ``watch`` (the watching camera and the network estimator),
+``errors`` (pose errors, registered comparisons), ``sources`` (ground truth, network or
+accumulated motions), ``log`` (the MCAP episode log), ``plot``, ``run`` (``fusionservo imitate``).
 """
 
-from .errors import pose_errors, rms_errors
+from .errors import pose_errors, registered_errors, rms_errors
 from .run import imitate
-from .track import Execution, track
+from .track import Execution, grasp_mean, track, track_closed_loop
+from .watch import NetworkEstimator, Watcher
 from .workcell import Workcell, axial_grasp
 
-__all__ = ["imitate", "track", "Execution", "Workcell", "axial_grasp", "pose_errors", "rms_errors"]
+__all__ = ["imitate", "track", "track_closed_loop", "grasp_mean", "Execution", "Workcell", "axial_grasp", "Watcher",
+           "NetworkEstimator", "pose_errors", "registered_errors", "rms_errors"]

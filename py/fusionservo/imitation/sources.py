@@ -23,3 +23,21 @@ def network_estimates(demos: Demonstrations, run: str | os.PathLike) -> list[np.
     meta, model = load_se3_run(run)
     frames, _ = resized_frames(demos, tuple(meta["config"]["input_size"]))
     return [f["g_wc"] @ g.se3_exp(predict(model, f)) for f in frames]
+
+
+def motion_estimates(demos: Demonstrations, run: str | os.PathLike) -> list[np.ndarray]:
+    """Per demonstration, ``N_k×4×4`` the se(3) run's accumulated pair motions with their pose graph
+    (``RUN/motion_poses.npz``, the start its network regressed onto, Table I's first row) moved to
+    the world, ``g_wc·g_co``: offline estimates from the whole video, no ground truth."""
+    from pathlib import Path
+
+    path = Path(run) / "motion_poses.npz"
+    if not path.is_file():
+        raise ValueError(f"{path} not found: the accumulated motions exist only for a run trained with init='motion'")
+    with np.load(path) as z:
+        out = [d.g_wc @ z[f"demo_{k}"] for k, d in enumerate(demos.demos)]
+    for k, (o, d) in enumerate(zip(out, demos.demos)):
+        if len(o) != len(d.left):
+            raise ValueError(f"{path} holds {len(o)} poses for demonstration {k}, which has {len(d.left)} frames: "
+                             "the run was trained on other demonstrations")
+    return out

@@ -51,25 +51,41 @@ class Workcell:
     Attributes:
         g_wr: ``4×4`` the mobile base in the world.
         g_rb: ``4×4`` the UR5's base on the mobile base.
-        g_oe: ``4×4`` the flange in the held object's frame.
+        g_oe: ``4×4`` the flange in the held object's frame, as the controller assumes it.
+        grasp_error: ``4×4`` the true hold's deviation from ``g_oe`` (true hold ``g_oe·grasp_error``).
         tracking: settings of ``_core.ur5_track`` (tolerances, limits, collision geometry).
     """
 
     g_wr: np.ndarray = field(default_factory=lambda: _pose(-0.95, 0.0, -0.75))
     g_rb: np.ndarray = field(default_factory=lambda: _pose(0.30, 0.0, 0.75))
     g_oe: np.ndarray = field(default_factory=axial_grasp)
+    grasp_error: np.ndarray = field(default_factory=lambda: np.eye(4))
     tracking: dict = field(default_factory=lambda: {"table_height": 0.0, "link_radii": [0.06, 0.06, 0.05, 0.0375, 0.0375, 0.0375],
-                                                    "margin": 0.005})
+                                                    "margin": 0.005, "retime": True})
+
+    def __post_init__(self):
+        for name in ("g_wr", "g_rb", "g_oe", "grasp_error"):
+            m = np.asarray(getattr(self, name), dtype=np.float64)
+            if m.shape != (4, 4) or not np.isfinite(m).all() or not np.allclose(m[:3, :3] @ m[:3, :3].T, np.eye(3), atol=1e-6) \
+                    or not np.allclose(m[3], [0, 0, 0, 1]):
+                raise ValueError(f"Workcell.{name} must be a 4×4 rigid transform, got {m.tolist() if m.size <= 16 else m.shape}")
+            object.__setattr__(self, name, m)
 
     @property
     def g_wb(self) -> np.ndarray:
         """``4×4`` the UR5's base in the world, ``g_wr·g_rb``."""
         return self.g_wr @ self.g_rb
 
-    def flange_targets(self, g_wo: np.ndarray) -> np.ndarray:
-        """``N×4×4`` base→flange poses ``g_wb⁻¹·g_wo·g_oe`` of object poses ``g_wo`` ``N×4×4``."""
-        return np.linalg.inv(self.g_wb) @ g_wo @ self.g_oe
+    @property
+    def true_grasp(self) -> np.ndarray:
+        """``4×4`` the flange in the object's frame as the arm really holds it, ``g_oe·grasp_error``."""
+        return self.g_oe @ self.grasp_error
+
+    def flange_targets(self, g_wo: np.ndarray, grasp: np.ndarray | None = None) -> np.ndarray:
+        """``N×4×4`` base→flange poses ``g_wb⁻¹·g_wo·g_oe`` of object poses ``g_wo`` ``N×4×4``
+        (``grasp`` instead of the assumed ``g_oe`` where given)."""
+        return np.linalg.inv(self.g_wb) @ g_wo @ (self.g_oe if grasp is None else grasp)
 
     def object_poses(self, g_bf: np.ndarray) -> np.ndarray:
-        """``N×4×4`` world poses of the held object ``g_wb·g_bf·g_oe⁻¹`` of base→flange poses ``g_bf``."""
-        return self.g_wb @ g_bf @ np.linalg.inv(self.g_oe)
+        """``N×4×4`` world poses of the held object, ``g_wb·g_bf·(g_oe·grasp_error)⁻¹``, of base→flange poses ``g_bf``."""
+        return self.g_wb @ g_bf @ np.linalg.inv(self.true_grasp)
