@@ -281,7 +281,7 @@ def _seed002_lines(s: dict) -> list[str]:
             "The UR5, on a new base pose, holds the box and tracks the nominal object trajectory learned (trajectory "
             "learning, seed 002 §VI) from the ground-truth poses or from the network's estimates (open loop):", "",
             _table(rows, ["nominal from", "poses tracked", "stop", "executed vs nominal (RMS)", "worst demonstration vs executed (RMS)",
-                          "nominal vs the ground truth's"]), "",
+                          "nominal vs the ground truth's (registered in time)"]), "",
             "![pose estimates](seed002/se3/eval/trajectories.png)", "",
             "![imitation of the ground-truth nominal](seed002/imitation-truth/object_pose.png)", ""]
 
