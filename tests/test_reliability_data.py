@@ -140,6 +140,19 @@ class TestLeftovers:
         train(tiny(str(data.root), run, epochs=2, resume=True))
         assert not list(run.glob(".*.tmp"))
 
+    def test_a_run_killed_while_writing_its_config_can_start_again(self, data, tmp_path):
+        run = tmp_path / "run"
+        run.mkdir()
+        (run / ".config.json.0badcafe.tmp").write_text('{"half')  # all a kill inside the first write leaves
+        train(tiny(str(data.root), run, epochs=1))
+        assert (run / "config.json").is_file() and not list(run.glob(".*.tmp"))
+        mine = tmp_path / "mine"
+        mine.mkdir()
+        (mine / ".notes.tmp").write_text("the user's")  # not one of our temporaries: the folder is still refused
+        with pytest.raises(RunError, match="non-empty folder that is not a run"):
+            train(tiny(str(data.root), mine, epochs=1))
+        assert (mine / ".notes.tmp").read_text() == "the user's"
+
 
 class TestChangedDataset:
     def test_resume_and_evaluate_refuse_a_regenerated_dataset(self, tmp_path):

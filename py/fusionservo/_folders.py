@@ -161,5 +161,5 @@ def clear_stale_writes(folder: Path) -> None:
     """Removes the hidden ``.*.tmp`` files that :func:`~fusionservo._io.atomic_file` writes inside
     ``folder`` and a killed run left there (a checkpoint or JSON cut short). Call it while
     holding :func:`output_lock`."""
-    for stale in folder.glob(".*.tmp"):
+    for stale in folder.glob(".*.????????.tmp"):  # atomic_file's names only: .NAME.<8 hex>.tmp
         stale.unlink(missing_ok=True)

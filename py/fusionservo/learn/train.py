@@ -347,13 +347,13 @@ def _check_out(run: Path, resume: bool, clean: bool) -> dict | None:
         check_out_path(run)
     except ValueError as e:
         raise RunError(str(e)) from None
+    if clean and run.is_dir():
+        clear_stale_writes(run)  # a run killed while it wrote its first file leaves only that file's temporary
     has_run = (run / "config.json").exists() or ckpt_path.exists()
     if has_run and not resume:
         raise RunError(f"{run} already holds a training run; pass resume=True (--resume) to continue it, or choose another --out")
     if not has_run and run.is_dir() and any(run.iterdir()):
         raise RunError(f"--out {run} is a non-empty folder that is not a run; choose an empty or new folder")
-    if clean and has_run:
-        clear_stale_writes(run)
     return load_pt(ckpt_path, "checkpoint") if resume and ckpt_path.exists() else None
 
 
