@@ -13,7 +13,7 @@ import pytest
 from fusionservo import geometry as g
 from fusionservo.cli import main
 from fusionservo.data.demos import DemoSettings, generate_demos
-from fusionservo.imitation import Workcell, imitate, pose_errors, registered_errors, track, track_closed_loop
+from fusionservo.imitation import Workcell, imitate, pose_errors, registered_errors, rest_on_table, track, track_closed_loop
 
 #: CONVENTIONS "UR5 (CB3), standard DH": the independent reference for the executed poses.
 DH_D = [0.089159, 0, 0, 0.10915, 0.09465, 0.0823]
@@ -179,7 +179,8 @@ def test_imitating_estimates_equal_to_the_truth_matches_the_truths_imitation_and
     run.mkdir()
     np.savez(run / "motion_poses.npz", **{f"demo_{k}": np.linalg.inv(x.g_wc) @ np.asarray(x.object_poses)[:, 0]
                                          for k, x in enumerate(d.demos)})
-    s = imitate(demos, tmp_path / "out", model=run, estimates="motion", image_every=10)
+    # without the table support, which lifts the truth's own nominal where its smoothing dips the resting box (≈ 0.2 mm)
+    s = imitate(demos, tmp_path / "out", model=run, estimates="motion", image_every=10, support=False)
     assert s["stop"] is None and "accumulated pair motions" in s["source"]
     e = s["errors"]
     assert e["nominal_vs_truth"]["position_m"] < 1e-9 and e["nominal_vs_truth"]["rotation_rad"] < 1e-9
@@ -204,3 +205,32 @@ def test_imitating_estimates_equal_to_the_truth_matches_the_truths_imitation_and
         imitate(demos, tmp_path / "again", closed_loop=True)
     with pytest.raises(ValueError, match="estimates must be one of"):
         imitate(demos, tmp_path / "again", model=run, estimates="magic")
+
+
+def test_rest_on_table_lifts_only_what_would_go_into_the_table():
+    half = np.array([0.1, 0.07, 0.05])
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
+    poses = np.stack([g.pose_to_matrix(p) for p in ([0.0, 0.0, 0.04, 0, 0, 0], [0.1, 0.0, 0.05, np.pi / 2, 0, 0],
+                                                    [0.0, 0.2, 0.30, 0.3, 0.2, 0.1])])
+    lifted, lift = rest_on_table(poses, corners)
+    assert np.allclose(lift, [0.01, 0.02, 0.0])  # flat 1 cm in; standing on its 0.14 m side; in the air
+    assert np.allclose(lifted[:, :3, :3], poses[:, :3, :3]) and np.allclose(lifted[:, :2, 3], poses[:, :2, 3])
+    assert np.allclose((lifted[:2, 2, :3] @ corners.T).min(1) + lifted[:2, 2, 3], 0.0)
+    with pytest.raises(ValueError, match="V×3"):
+        rest_on_table(poses, corners[:, :2])
+
+
+def test_the_table_support_keeps_a_sunken_nominal_from_driving_the_wrist_into_the_table(demos, tmp_path):
+    from fusionservo.data.demos import load_demos
+
+    d = load_demos(demos)
+    run = tmp_path / "run"
+    run.mkdir()
+    sink = g.pose_to_matrix([0, 0, -0.015, 0, 0, 0])  # every estimate 1.5 cm too low: the resting box sinks into the table
+    np.savez(run / "motion_poses.npz", **{f"demo_{k}": np.linalg.inv(x.g_wc) @ sink @ np.asarray(x.object_poses)[:, 0]
+                                         for k, x in enumerate(d.demos)})
+    raw = imitate(demos, tmp_path / "raw", model=run, estimates="motion", support=False)
+    assert raw["stop"] is not None and "hits the table" in raw["stop"] and raw["support"] is None
+    held = imitate(demos, tmp_path / "held", model=run, estimates="motion")
+    assert held["stop"] is None and held["support"]["lifted_steps"] > 0 and held["support"]["max_lift_m"] < 0.017  # the sink and the smoothing's dips
+    assert held["errors"]["nominal_vs_truth"]["position_m"] < raw["errors"]["nominal_vs_truth"]["position_m"]

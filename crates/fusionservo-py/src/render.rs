@@ -9,8 +9,8 @@ use crate::vision::zeroed;
 use fusionservo_core::{Mat3, Mat4, Vec3};
 use fusionservo_render::mesh::Light;
 use fusionservo_render::{raster, Camera, SceneObject, Texture};
-use numpy::ndarray::{Array3, Array4, Ix2, Ix3};
-use numpy::{IntoPyArray, PyArray3, PyArray4, PyUntypedArrayMethods};
+use numpy::ndarray::{Array2, Array3, Array4, Ix2, Ix3};
+use numpy::{IntoPyArray, PyArray2, PyArray3, PyArray4, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 
 /// A textured triangle mesh: `positions` N×3 float64 (metres, mesh frame), `texcoords` N×2
@@ -44,6 +44,13 @@ impl Mesh {
         let texture = Texture::new(contiguous(&texture, "texture")?.to_vec(), ts[1], ts[0]).map_err(value_error)?;
         let mesh = fusionservo_render::Mesh::new(positions, texcoords, triangles, texture).map_err(value_error)?;
         Ok(Mesh { inner: Arc::new(mesh) })
+    }
+
+    /// The vertices, N×3 float64 (metres, mesh frame).
+    #[getter]
+    fn positions<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let flat: Vec<f64> = self.inner.positions().iter().flat_map(|p| [p.x, p.y, p.z]).collect();
+        Array2::from_shape_vec((flat.len() / 3, 3), flat).expect("3 coordinates per vertex").into_pyarray(py)
     }
 
     /// Number of vertices.

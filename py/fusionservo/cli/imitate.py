@@ -18,8 +18,9 @@ def _imitate(args: argparse.Namespace) -> int:
         x, y, z, *angles = args.grasp_error
         workcell = Workcell(grasp_error=g.pose_to_matrix(np.array([x, y, z, *np.radians(angles)])))
     s = imitate(args.demos, args.out, model=args.model, estimates=args.estimates, closed_loop=args.closed_loop, watcher=args.watcher,
-                workcell=workcell, overwrite=args.overwrite, image_every=args.image_every)
-    print(json.dumps({k: s.get(k) for k in ("source", "loop", "steps", "tracked", "stop", "errors", "final", "duration_s", "grasp")},
+                workcell=workcell, support=not args.no_support, overwrite=args.overwrite, image_every=args.image_every)
+    print(json.dumps({k: s.get(k) for k in ("source", "loop", "support", "steps", "tracked", "stop", "errors", "final", "duration_s",
+                                            "grasp")},
                      indent=2))
     return 0
 
@@ -37,6 +38,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--watcher", type=int, default=0, help="which demonstration's camera watches the imitation (default 0)")
     p.add_argument("--grasp-error", type=float, nargs=6, metavar=("X", "Y", "Z", "ROLL", "PITCH", "YAW"),
                    help="simulate a hold off the assumed grasp by this (metres, degrees; roll-pitch-yaw)")
+    p.add_argument("--no-support", action="store_true",
+                   help="track the nominal as learned, even where it puts the object into the table (default: lift it onto the table)")
     p.add_argument("--image-every", type=int, default=1, help="log every N-th camera frame in episode.mcap (default 1)")
     p.add_argument("--out", required=True, help="output folder: summary.json, trajectory.npz, episode.mcap, object_pose.png, joints.png")
     p.add_argument("--overwrite", action="store_true", help="replace an earlier imitation in --out")

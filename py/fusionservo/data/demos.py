@@ -355,6 +355,10 @@ class Demonstrations:
         """The table and the task's meshes, built once (their textures take a while)."""
         return obj.table(), TASKS[self.meta["task"]].meshes()
 
+    def object_mesh(self, index: int = 0):
+        """The ``_core.Mesh`` of object ``index`` (``objects`` order, the manipulated one first), built once."""
+        return self._meshes[1][index]
+
     def scene(self, demo: int, frame: int) -> MeshScene:
         """The scene of ``frame`` of ``demo`` with its ground-truth object poses (renders it again)."""
         d = self.demos[demo]

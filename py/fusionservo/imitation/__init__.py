@@ -7,16 +7,17 @@ tracks ``g_we(t) = g_wo(t)·g_oe`` (Rust: IK start, damped least squares, joint 
 collisions; a step too fast for the wrist is retimed; it stops with a reason rather than move
 wrongly), open loop or closed loop (a camera's network estimates of the held object correct the
 grasp). Modules: ``workcell`` (base pose, mount, grasp, collision settings), ``track`` (the
-tracking, open and closed loop), ``watch`` (the watching camera and the network estimator),
+tracking, open and closed loop), ``support`` (keeping the nominal out of the table), ``watch`` (the watching camera and the network estimator),
 ``errors`` (pose errors, registered comparisons), ``sources`` (ground truth, network or
 accumulated motions), ``log`` (the MCAP episode log), ``plot``, ``run`` (``fusionservo imitate``).
 """
 
 from .errors import pose_errors, registered_errors, rms_errors
 from .run import imitate
+from .support import rest_on_table
 from .track import Execution, grasp_mean, track, track_closed_loop
 from .watch import NetworkEstimator, Watcher
 from .workcell import Workcell, axial_grasp
 
 __all__ = ["imitate", "track", "track_closed_loop", "grasp_mean", "Execution", "Workcell", "axial_grasp", "Watcher",
-           "NetworkEstimator", "pose_errors", "registered_errors", "rms_errors"]
+           "NetworkEstimator", "rest_on_table", "pose_errors", "registered_errors", "rms_errors"]

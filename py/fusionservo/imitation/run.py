@@ -3,14 +3,16 @@
 The output folder (written to a hidden folder renamed into place, under the folder's lock)::
 
     OUT/summary.json        what ran, the errors, the stop reason (format_version 2)
-    OUT/trajectory.npz      nominal (T×4×4), executed object poses (M×4×4), joints (M×6), times (M, s),
+    OUT/trajectory.npz      nominal (T×4×4, tracked), learned (T×4×4, before the table support),
+                            executed object poses (M×4×4), joints (M×6), times (M, s),
                             dt, and in a closed loop estimates (M×4×4), grasps (M×4×4), used (M bool)
     OUT/episode.mcap        the camera, the object pose and the joints (:mod:`.log`)
     OUT/object_pose.png     nominal vs executed object pose per coordinate
     OUT/joints.png          the joint trajectories
 
 ``summary.json``: ``source`` (``"ground truth"``, or the se3 run and which of its estimates),
-``loop`` (``"open"`` or ``"closed"``), ``errors.vs_nominal`` (RMS and maximum position and
+``loop`` (``"open"`` or ``"closed"``), ``support`` (how many nominal poses were lifted onto the
+table and the largest lift, :mod:`.support`; ``null`` without it), ``errors.vs_nominal`` (RMS and maximum position and
 rotation error of the executed object poses against the nominal ones, step by step),
 ``errors.vs_demonstrations`` (per demonstration, its ground-truth poses against the executed
 poses at its aligned hidden steps, over the steps executed), and with a model:
@@ -43,6 +45,7 @@ from .errors import pose_errors, registered_errors, rms_errors
 from .log import write_log
 from .plot import plot_execution
 from .sources import ground_truth, motion_estimates, network_estimates
+from .support import rest_on_table
 from .track import track, track_closed_loop
 from .watch import NetworkEstimator, Watcher
 from .workcell import Workcell
@@ -66,7 +69,7 @@ def _final(pose: np.ndarray, reference: np.ndarray) -> dict:
 
 def imitate(demos: str | os.PathLike, out: str | os.PathLike, model: str | os.PathLike | None = None,
             estimates: str = "network", closed_loop: bool = False, watcher: int = 0, workcell: Workcell | None = None,
-            overwrite: bool = False, image_every: int = 1) -> dict:
+            support: bool = True, overwrite: bool = False, image_every: int = 1) -> dict:
     """Learns the nominal object trajectory of the demonstrations in ``demos`` and has the UR5 of
     ``workcell`` track it; writes ``out`` (module docstring) and returns its summary.
 
@@ -79,6 +82,7 @@ def imitate(demos: str | os.PathLike, out: str | os.PathLike, model: str | os.Pa
             held object in the watching camera's frames (:func:`.track.track_closed_loop`).
         watcher: which demonstration's camera watches the imitation (the log's camera, and the
             closed loop's).
+        support: lift the nominal where it would put the object into the table (:mod:`.support`).
         image_every: log every ``image_every``-th camera frame.
 
     Raises:
@@ -98,23 +102,25 @@ def imitate(demos: str | os.PathLike, out: str | os.PathLike, model: str | os.Pa
     t_source = time.perf_counter() - t0
     learned = learn_poses(observed)
     t_learn = time.perf_counter() - t0 - t_source
-    dt = float(np.mean([len(p) - 1 for p in truth]) / d.meta["fps"] / (len(learned.poses) - 1))
+    nominal, lift = (rest_on_table(learned.poses, d.object_mesh(0).positions) if support
+                     else (learned.poses, np.zeros(len(learned.poses))))
+    dt = float(np.mean([len(p) - 1 for p in truth]) / d.meta["fps"] / (len(nominal) - 1))
     if closed_loop:
-        execution = track_closed_loop(learned.poses, NetworkEstimator(model, camera), workcell, dt)
+        execution = track_closed_loop(nominal, NetworkEstimator(model, camera), workcell, dt)
     else:
-        execution = track(learned.poses, workcell, dt)
+        execution = track(nominal, workcell, dt)
     n = len(execution.joints)
-    errors: dict = {"vs_nominal": rms_errors(execution.object_poses, learned.poses[:n]) if n else None}
+    errors: dict = {"vs_nominal": rms_errors(execution.object_poses, nominal[:n]) if n else None}
     per_demo = []
     for tau, p in zip(learned.alignment, truth):
         done = tau < n
         per_demo.append(rms_errors(execution.object_poses[tau[done]], p[done]) if done.any() else None)
     errors["vs_demonstrations"] = per_demo
-    final = {"vs_nominal": _final(execution.object_poses[-1], learned.poses[n - 1])} if n else None
+    final = {"vs_nominal": _final(execution.object_poses[-1], nominal[n - 1])} if n else None
     if model is not None:
         reference = learn_poses(truth)
-        errors["nominal_vs_truth"] = registered_errors(learned.poses, learned.alignment, reference.poses, reference.alignment)
-        errors["nominal_vs_truth_stepwise"] = rms_errors(learned.poses, reference.poses)
+        errors["nominal_vs_truth"] = registered_errors(nominal, learned.alignment, reference.poses, reference.alignment)
+        errors["nominal_vs_truth_stepwise"] = rms_errors(nominal, reference.poses)
         errors["executed_vs_truth"] = registered_errors(execution.object_poses, learned.alignment, reference.poses,
                                                         reference.alignment, steps=n) if n else None
         if n:
@@ -128,8 +134,9 @@ def imitate(demos: str | os.PathLike, out: str | os.PathLike, model: str | os.Pa
                "source": source, "loop": "closed" if closed_loop else "open", "watcher": watcher,
                "workcell": {"g_wr": workcell.g_wr.tolist(), "g_rb": workcell.g_rb.tolist(), "g_oe": workcell.g_oe.tolist(),
                             "grasp_error": workcell.grasp_error.tolist(), "tracking": workcell.tracking},
-               "steps": len(learned.poses), "tracked": n, "dt_s": dt, "stop": execution.stop, "errors": errors, "final": final,
-               "duration_s": {"nominal": dt * (len(learned.poses) - 1), "executed": float(execution.times[-1]) if n else 0.0,
+               "support": {"lifted_steps": int((lift > 1e-9).sum()), "max_lift_m": float(lift.max())} if support else None,
+               "steps": len(nominal), "tracked": n, "dt_s": dt, "stop": execution.stop, "errors": errors, "final": final,
+               "duration_s": {"nominal": dt * (len(nominal) - 1), "executed": float(execution.times[-1]) if n else 0.0,
                               "retimed_steps": int(np.sum(np.diff(execution.times) > dt * (1 + 1e-9)))},
                "seconds": {"estimates": t_source, "learning": t_learn}}
     if execution.grasps is not None and n:
@@ -138,7 +145,7 @@ def imitate(demos: str | os.PathLike, out: str | os.PathLike, model: str | os.Pa
         clear_leftovers(out)
         _check_out(out, overwrite)
         with staged_folder(out) as tmp:
-            arrays = {"nominal": learned.poses, "executed": execution.object_poses, "joints": execution.joints,
+            arrays = {"nominal": nominal, "learned": learned.poses, "executed": execution.object_poses, "joints": execution.joints,
                       "times": execution.times, "dt": dt}
             if execution.estimates is not None:
                 arrays.update(estimates=execution.estimates, grasps=execution.grasps, used=execution.used)
