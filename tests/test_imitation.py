@@ -234,3 +234,15 @@ def test_the_table_support_keeps_a_sunken_nominal_from_driving_the_wrist_into_th
     held = imitate(demos, tmp_path / "held", model=run, estimates="motion")
     assert held["stop"] is None and held["support"]["lifted_steps"] > 0 and held["support"]["max_lift_m"] < 0.017  # the sink and the smoothing's dips
     assert held["errors"]["nominal_vs_truth"]["position_m"] < raw["errors"]["nominal_vs_truth"]["position_m"]
+
+
+def test_the_held_object_is_a_collider_against_the_arm():
+    poses = _rolling_box_in_the_air(10, 0.01)
+    half = np.array([0.1, 0.07, 0.05])
+    box = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
+    assert track(poses, Workcell().holding(box)).complete  # the flip-box's box, held axially: clear of the arm
+    pole = box * [8.0, 1.0, 1.0]  # a pole 1.6 m long through the grasp reaches back into the arm
+    ex = track(poses, Workcell().holding(pole))
+    assert ex.stop is not None and "the held object hits link" in ex.stop
+    with pytest.raises(ValueError, match="V×3"):
+        Workcell().holding(box[:, :2])

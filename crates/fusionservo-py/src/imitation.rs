@@ -5,6 +5,7 @@ use crate::batch::Rows;
 use crate::convert::{dict, item, mat4_from_values, unsigned, value_error};
 use crate::geometry::f64_2d;
 use fusionservo_core::{Mat4, Vec3};
+use fusionservo_sim::collision::HeldBox;
 use fusionservo_sim::tracking::{track, track_from, TrackingConfig};
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyUntypedArrayMethods};
@@ -12,7 +13,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 /// The keys of `ur5_track`'s settings dict, all optional (missing or `None`: the Rust default).
-const SETTINGS: [&str; 15] = [
+const SETTINGS: [&str; 17] = [
     "dt",
     "retime",
     "joint_min",
@@ -28,6 +29,8 @@ const SETTINGS: [&str; 15] = [
     "camera_half_extents",
     "margin",
     "hand_eye",
+    "held_pose",
+    "held_half_extents",
 ];
 
 fn config(obj: &Bound<'_, PyAny>) -> PyResult<TrackingConfig> {
@@ -56,6 +59,13 @@ fn config(obj: &Bound<'_, PyAny>) -> PyResult<TrackingConfig> {
     if let Some(v) = item::<Vec<f64>>(d, "settings", "hand_eye", "16 numbers (a 4×4 row-major transform)")? {
         c.hand_eye = mat4_from_values(&v, "settings['hand_eye']")?;
     }
+    let held_pose = item::<Vec<f64>>(d, "settings", "held_pose", "16 numbers (flange→box centre, a 4×4 row-major transform)")?;
+    let held_half = item::<[f64; 3]>(d, "settings", "held_half_extents", "3 numbers")?;
+    c.collision.held = match (held_pose, held_half) {
+        (Some(p), Some(h)) => Some(HeldBox { pose: mat4_from_values(&p, "settings['held_pose']")?, half_extents: Vec3::new(h[0], h[1], h[2]) }),
+        (None, None) => None,
+        _ => return Err(value_error("settings 'held_pose' and 'held_half_extents' go together: give both or neither")),
+    };
     c.validate().map_err(value_error)?;
     Ok(c)
 }

@@ -1,5 +1,6 @@
 //! Collision world of the UR5 in rapier3d: one capsule per DH link, a box for the camera on the
-//! flange, and the table as a large box under the base, all in the UR5 base frame.
+//! flange, optionally a box for an object the gripper holds, and the table as a large box under
+//! the base, all in the UR5 base frame.
 //!
 //! Each link `i = 1..6` is a kinematic body at the DH frame `0Ti` carrying a capsule from the
 //! origin of frame `i−1` to the origin of frame `i` (that segment is fixed in frame `i`). The
@@ -10,7 +11,9 @@
 //! Pairs that never report: adjacent links; the camera and link 6 (one body); link 1 and the table
 //! (the shoulder column stands on the base, which sits on the table); and the two pairs of wrist
 //! links whose DH segments stay a constant distance apart for every `q` — links 3–5 (`d4`) and
-//! links 4–6 (`d5`) — so with realistic radii they would either never touch or always do.
+//! links 4–6 (`d5`) — so with realistic radii they would either never touch or always do; the
+//! held object and link 6 or the camera (the gripper holds it) and the held object and the table
+//! (it rests there at both ends of a task: putting it down is the task, not a collision).
 //!
 //! Every collider enables all active collision types: rapier's default skips kinematic–fixed and
 //! kinematic–kinematic pairs, which are the only pairs here.
@@ -21,13 +24,15 @@ use fusionservo_core::{Mat4, Vec3};
 use nalgebra::{Rotation3, UnitQuaternion};
 use rapier3d::prelude::*;
 
-/// Number of collision parts: the table, links 1–6, the camera.
-const PARTS: usize = 8;
+/// Number of collision parts: the table, links 1–6, the camera, the held object.
+const PARTS: usize = 9;
 /// Part index of the table (lowest, so that table contacts are reported first).
 const TABLE: usize = 0;
 /// Part index of the camera.
 const CAMERA: usize = 7;
-/// Names of the parts, by index: the table, links 1–6 (UR link names), the camera.
+/// Part index of the held object (absent unless [`CollisionConfig::held`] is set).
+const HELD: usize = 8;
+/// Names of the parts, by index: the table, links 1–6 (UR link names), the camera, the held object.
 const PART_NAMES: [&str; PARTS] = [
     "the table",
     "link 1 (shoulder)",
@@ -37,10 +42,11 @@ const PART_NAMES: [&str; PARTS] = [
     "link 5 (wrist 2)",
     "link 6 (wrist 3)",
     "the camera",
+    "the held object",
 ];
 /// Pairs of parts that are never tested (see the module docs).
-const SKIPPED_PAIRS: [(usize, usize); 9] =
-    [(1, 2), (2, 3), (3, 4), (4, 5), (5, 6), (6, CAMERA), (TABLE, 1), (3, 5), (4, 6)];
+const SKIPPED_PAIRS: [(usize, usize); 12] =
+    [(1, 2), (2, 3), (3, 4), (4, 5), (5, 6), (6, CAMERA), (TABLE, 1), (3, 5), (4, 6), (6, HELD), (CAMERA, HELD), (TABLE, HELD)];
 /// Half-extent of the table box in x and y (m): far beyond the UR5's 0.85 m reach.
 const TABLE_HALF_SIDE: f64 = 5.0;
 /// Half-thickness of the table box (m).
@@ -61,6 +67,17 @@ pub struct CollisionConfig {
     pub camera_half_extents: Vec3,
     /// Safety margin (m): parts closer than this count as colliding. Default 0.01.
     pub margin: f64,
+    /// A box the gripper holds, rigidly on the flange. Default none.
+    pub held: Option<HeldBox>,
+}
+
+/// A held object's collision box: its centre and axes in the flange frame, and its half-extents (m).
+#[derive(Debug, Clone, PartialEq)]
+pub struct HeldBox {
+    /// `flangeTbox`: the box's centre and axes in the flange frame.
+    pub pose: Mat4,
+    /// Half-extents along the box's axes.
+    pub half_extents: Vec3,
 }
 
 impl Default for CollisionConfig {
@@ -70,6 +87,7 @@ impl Default for CollisionConfig {
             table_height: 0.0,
             camera_half_extents: Vec3::new(0.045, 0.02, 0.025),
             margin: 0.01,
+            held: None,
         }
     }
 }
@@ -92,6 +110,12 @@ impl CollisionConfig {
         }
         if !(self.margin.is_finite() && self.margin >= 0.0) {
             return Err(format!("collision margin must be finite and ≥ 0, got {}", self.margin));
+        }
+        if let Some(held) = &self.held {
+            check_rigid(&held.pose).map_err(|e| format!("held box pose: {e}"))?;
+            if !held.half_extents.iter().all(|h| h.is_finite() && *h > 0.0) {
+                return Err(format!("held box half-extents must be finite and > 0, got {:?}", held.half_extents.as_slice()));
+            }
         }
         Ok(())
     }
@@ -189,6 +213,11 @@ impl CollisionWorld {
             links[5],
             &mut bodies,
         );
+        if let Some(held) = &config.held {
+            let h = held.half_extents;
+            let shape = SharedShape::cuboid(h.x as Real, h.y as Real, h.z as Real);
+            colliders.insert_with_parent(collider(shape, HELD, to_pose(&held.pose)), links[5], &mut bodies);
+        }
 
         Ok(Self {
             margin: config.margin,
@@ -235,7 +264,7 @@ impl CollisionWorld {
     }
 
     /// All pairs of parts closer than the margin at `q`, as sorted `(proximal, distal)` part
-    /// indices (0 the table, 1–6 the links, 7 the camera).
+    /// indices (0 the table, 1–6 the links, 7 the camera, 8 the held object).
     ///
     /// rapier's broad phase (AABBs grown by the margin) and its filters (collision groups, active
     /// collision types) pick the candidate pairs; parry's exact distance decides, because rapier's
@@ -339,10 +368,40 @@ mod tests {
         assert!(world().check(&[f64::NAN; 6]).unwrap().contains("non-finite"));
     }
 
-    /// Exact distance between two parts at the last checked `q`.
-    fn part_distance(w: &CollisionWorld, a: usize, b: usize) -> f64 {
-        let find = |part: usize| w.colliders.iter().find(|(_, c)| c.user_data as usize == part).unwrap().0;
-        w.distance(find(a), find(b)).unwrap()
+    /// Exact distance between two parts at the last checked `q`, if the world has both.
+    fn part_distance(w: &CollisionWorld, a: usize, b: usize) -> Option<f64> {
+        let find = |part: usize| w.colliders.iter().find(|(_, c)| c.user_data as usize == part).map(|(h, _)| h);
+        w.distance(find(a)?, find(b)?)
+    }
+
+    /// The default world with a held box of half-extents `h` centred at `p` in the flange frame.
+    fn holding(p: Vec3, h: Vec3) -> CollisionWorld {
+        let mut pose = Mat4::identity();
+        pose.fixed_view_mut::<3, 1>(0, 3).copy_from(&p);
+        let config = CollisionConfig { held: Some(HeldBox { pose, half_extents: h }), ..CollisionConfig::default() };
+        CollisionWorld::new(&config, &default_hand_eye()).unwrap()
+    }
+
+    #[test]
+    fn a_held_box_reports_the_links_it_meets_but_not_the_gripper_or_the_table() {
+        // A box 0.2 m long in front of the gripper at home: clear of the arm.
+        assert_eq!(holding(Vec3::new(0.0, 0.0, 0.2), Vec3::new(0.05, 0.05, 0.1)).check(&HOME), None);
+        // The same box moved onto the shoulder, seen from the flange at home.
+        let frames = joint_frames(&HOME);
+        let shoulder = fusionservo_core::se3::inverse(&frames[6]) * frames[1].column(3).into_owned();
+        let mut w = holding(shoulder.xyz(), Vec3::new(0.03, 0.03, 0.03));
+        let msg = w.check(&HOME).expect("the box is inside the shoulder");
+        assert!(msg.starts_with("the held object hits link"), "{msg}");
+        // Through the table, and around the gripper: neither is a collision of the held object.
+        let mut deep = holding(Vec3::new(0.0, 0.0, 0.05), Vec3::new(0.04, 0.04, 0.04));
+        let pairs = deep.colliding_pairs(&WRIST_IN_TABLE);
+        assert!(part_distance(&deep, TABLE, HELD).unwrap() < 1e-6, "the box is in the table");
+        assert!(!pairs.contains(&(TABLE, HELD)) && !pairs.contains(&(6, HELD)) && !pairs.contains(&(CAMERA, HELD)), "{pairs:?}");
+        let bad = CollisionConfig {
+            held: Some(HeldBox { pose: Mat4::identity(), half_extents: Vec3::new(0.1, 0.0, 0.1) }),
+            ..CollisionConfig::default()
+        };
+        assert!(CollisionWorld::new(&bad, &default_hand_eye()).unwrap_err().contains("held box half-extents"));
     }
 
     proptest! {
@@ -361,14 +420,14 @@ mod tests {
             qs in proptest::collection::vec(proptest::array::uniform6(-PI..PI), 4)
         ) {
             // One world through several poses: the broad phase must follow every jump.
-            let mut w = world();
+            let mut w = holding(Vec3::new(0.0, 0.0, 0.15), Vec3::new(0.05, 0.03, 0.1));
             let margin = CollisionConfig::default().margin;
             for q in &qs {
                 let reported = w.colliding_pairs(q);
                 for a in 0..PARTS {
                     for b in a + 1..PARTS {
                         if !SKIPPED_PAIRS.contains(&(a, b)) {
-                            let d = part_distance(&w, a, b);
+                            let Some(d) = part_distance(&w, a, b) else { continue };
                             prop_assert_eq!(reported.contains(&(a, b)), d < margin, "pair ({}, {}) at {} m", a, b, d);
                         }
                     }

@@ -93,8 +93,10 @@ def imitate(demos: str | os.PathLike, out: str | os.PathLike, model: str | os.Pa
     if closed_loop and model is None:
         raise ValueError("a closed loop needs the se3 run (--model) whose network estimates the held object's pose")
     out = Path(out)
-    workcell = workcell or Workcell()
     d = load_demos(demos)
+    workcell = workcell or Workcell()
+    if "held_pose" not in workcell.tracking:
+        workcell = workcell.holding(d.object_mesh(0).positions)
     camera = Watcher(d, watcher)
     truth = ground_truth(d)
     t0 = time.perf_counter()

@@ -20,11 +20,19 @@ Defaults, for the flip-box (box 0.20 × 0.14 × 0.10 m rolled about its long axi
   collision world's camera box (0.09 × 0.04 × 0.05 m between the flange and the grasp); the wrist
   capsules' radii 0.0375 m (Ø 75 mm) and a 5 mm margin: the box's axis is 0.05 m above the
   table when it lies there, which the defaults (0.045 m + 0.01 m) would count as a collision.
-  The held object itself is not a collider.
+  The held object is a collider once :meth:`Workcell.holding` has been given its mesh (``imitate``
+  does): the box bounding its vertices in its own frame, on the flange where the true hold puts
+  it, tested against links 1–5 (not the gripper that holds it, nor the table it rests on).
+- ``grasp_error``: identity. The hold the arm really has is ``g_oe·grasp_error``: a disturbance
+  the open loop cannot see (the object's pose follows from the joints and the assumed grasp) and
+  the closed loop estimates from its camera (:func:`.track.track_closed_loop`).
+- ``tracking["retime"]``: a step too fast for the joint speed limit takes the time its fastest
+  joint needs instead of ending the motion (the poses are the same, reached later).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -80,6 +88,19 @@ class Workcell:
     def true_grasp(self) -> np.ndarray:
         """``4×4`` the flange in the object's frame as the arm really holds it, ``g_oe·grasp_error``."""
         return self.g_oe @ self.grasp_error
+
+    def holding(self, vertices: np.ndarray) -> "Workcell":
+        """This workcell with the held object as a collider: the box bounding ``vertices`` (``V×3``,
+        object frame) on the flange where the true hold ``g_oe·grasp_error`` puts it."""
+        vertices = np.asarray(vertices, dtype=np.float64)
+        if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0 or not np.isfinite(vertices).all():
+            raise ValueError(f"vertices must be V×3 finite points with V ≥ 1, got shape {vertices.shape}")
+        lo, hi = vertices.min(0), vertices.max(0)
+        centre = np.eye(4)
+        centre[:3, 3] = (lo + hi) / 2
+        box = np.linalg.inv(self.true_grasp) @ centre
+        return dataclasses.replace(self, tracking={**self.tracking, "held_pose": box.reshape(-1).tolist(),
+                                                   "held_half_extents": ((hi - lo) / 2).tolist()})
 
     def flange_targets(self, g_wo: np.ndarray, grasp: np.ndarray | None = None) -> np.ndarray:
         """``N×4×4`` base→flange poses ``g_wb⁻¹·g_wo·g_oe`` of object poses ``g_wo`` ``N×4×4``
