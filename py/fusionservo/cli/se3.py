@@ -12,7 +12,7 @@ def _train(args: argparse.Namespace) -> int:
     config = {"demos": args.demos, "out": args.out, "mode": args.mode, "preset": args.preset, "seed": args.seed,
               "head": args.head, "warp_depth": args.warp_depth,
               "max_gap": args.max_gap, "init": args.init, "resume": args.resume, "progress": not args.quiet}
-    for key in ("epochs", "lr", "batch_size", "init_epochs", "init_steps"):
+    for key in ("epochs", "lr", "batch_size", "init_epochs", "init_steps", "augment_deg"):
         if getattr(args, key) is not None:
             config[key] = getattr(args, key)
     run = train_se3(config)
@@ -60,6 +60,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                          "losses (no labels; default); none: the seed's start, one constant pose, and the seed's objective")
     tr.add_argument("--init-epochs", type=int, help="epochs of the motion start, then the mode's objective (default: every epoch)")
     tr.add_argument("--init-steps", type=int, help="Adam steps per pair motion of the motion start (default 300)")
+    tr.add_argument("--augment-deg", type=float,
+                    help="during the motion start, turn each pair's camera at random by up to this many degrees, its targets "
+                         "with it (default 0: no augmentation)")
     tr.add_argument("--epochs", type=int, help="epochs (default: the preset's)")
     tr.add_argument("--lr", type=float, help="Adam learning rate (default: the preset's)")
     tr.add_argument("--batch-size", type=int, help="pairs per step (default: the preset's)")

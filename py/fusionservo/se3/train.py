@@ -11,7 +11,9 @@ nothing else (what the network can learn when the signal is not the question).
 ``init="motion"`` (the default) trains the first ``init_epochs`` epochs (default: all of them)
 with that same regression against poses that need no labels — each demonstration's pair motions
 solved on the seed's own losses and accumulated (:mod:`.relative_motion`, kept in
-``RUN/motion_poses.npz``) — beside the decoder's RGB and depth terms; the mode's objective
+``RUN/motion_poses.npz``) — beside the decoder's RGB and depth terms (``augment_deg > 0``: each
+pair seen by a camera turned at random by up to that many degrees, its targets turned with it,
+:mod:`.augment`); the mode's objective
 takes over for the epochs after. From one constant pose the seed's objective grows no rotation
 (``scripts/se3_free_poses.py``), and after a motion start it undoes the rotation the network had
 learned (docs/guide/demos.md): hence the default.
@@ -44,6 +46,7 @@ from .._folders import check_replaceable, clear_stale_writes, output_lock
 from .._io import read_json, write_bytes_atomic, write_text_atomic
 from ..data.demos import Demonstrations, load_demos
 from ..learn.run_folder import RunError, load_pt, save_atomic
+from .augment import random_rotations, rotate_views
 from .lie import se3_exp
 from .losses import bench_loss
 from .network import HEADS, PoseUNet, network_input
@@ -55,7 +58,7 @@ META = "se3.json"
 MODES = ("self", "semi", "supervised")
 INITS = ("motion", "none")
 DEFAULTS = {"demos": None, "out": None, "mode": "self", "preset": "cpu", "seed": 0, "bench_weight": 10.0, "head": "twist",
-            "warp_depth": "completed", "max_gap": 1, "init": "motion", "init_epochs": None, "init_steps": 300,
+            "warp_depth": "completed", "max_gap": 1, "init": "motion", "init_epochs": None, "init_steps": 300, "augment_deg": 0.0,
             "weights": asdict(LossWeights()), **PRESETS["cpu"]}
 RUNTIME = ("resume", "progress")
 
@@ -90,6 +93,9 @@ def resolve(config: Mapping) -> dict:
     whole = lambda v, least: not isinstance(v, bool) and isinstance(v, int) and v >= least  # noqa: E731
     if cfg["init_epochs"] is not None and not whole(cfg["init_epochs"], 0):
         raise ValueError(f"init_epochs must be an integer ≥ 0 or None (every epoch), got {cfg['init_epochs']!r}")
+    if isinstance(cfg["augment_deg"], bool) or not isinstance(cfg["augment_deg"], (int, float)) \
+            or not 0 <= cfg["augment_deg"] <= 30:
+        raise ValueError(f"augment_deg (the largest virtual camera rotation, degrees) must be in [0, 30], got {cfg['augment_deg']!r}")
     if not whole(cfg["init_steps"], 1):
         raise ValueError(f"init_steps must be an integer ≥ 1, got {cfg['init_steps']!r}")
     if isinstance(cfg["max_gap"], bool) or not isinstance(cfg["max_gap"], int) or cfg["max_gap"] < 1:
@@ -204,7 +210,8 @@ def train_se3(config: Mapping) -> Path:
             if not resume:
                 raise RunError(f"{run} already holds an se3 run; pass resume=True (--resume) to continue it or choose another --out")
             same = lambda c: {k: v for k, v in c.items() if k != "epochs"}  # noqa: E731 (more epochs: the usual resume)
-            if same(saved["config"]) != same(json.loads(json.dumps(cfg))):
+            # runs from before augment_deg existed trained without it
+            if same({"augment_deg": 0.0, **saved["config"]}) != same(json.loads(json.dumps(cfg))):
                 raise RunError(f"{run} was trained with another config; --resume continues a run with the same one "
                                "(only --epochs may change)")
             clear_stale_writes(run)
@@ -255,7 +262,10 @@ def _fit(cfg: dict, run: Path, demos: Demonstrations, state: dict | None, progre
                 # The motion start: the poses regressed onto the accumulated motions while the decoder
                 # learns its RGB and completed depth (label-free), so the warp has a depth when the motion terms start.
                 decoder_only = dataclasses.replace(weights, photo=0.0, consis=0.0, volume=0.0)
-                loss, parts = siamese_loss(model, rgb, depth, mask, Kt, decoder_only, cfg["warp_depth"], _pair_poses(targets, rows))
+                goal = _pair_poses(targets, rows)
+                if cfg["augment_deg"]:
+                    rgb, depth, mask, goal = rotate_views(rgb, depth, mask, goal, K, random_rotations(rng, len(rows), cfg["augment_deg"]))
+                loss, parts = siamese_loss(model, rgb, depth, mask, Kt, decoder_only, cfg["warp_depth"], goal)
             else:
                 loss, parts = siamese_loss(model, rgb, depth, mask, Kt, weights, cfg["warp_depth"])
             if ends is not None:
