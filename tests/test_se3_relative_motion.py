@@ -68,6 +68,40 @@ def test_the_motion_poses_track_the_flip_where_one_constant_pose_cannot(box):
         motion_poses(rgb, depth, mask, K, g_wc, gaps=(2, 4))
 
 
+def test_known_end_poses_fix_both_ends_and_cut_the_drift(box):
+    rgb, depth, mask, K, true, g_wc = box
+    s = slice(20, 70)
+    free = motion_poses(rgb[s], depth[s], mask[s], K, g_wc, gaps=(1, 4), steps=150)
+    held = motion_poses(rgb[s], depth[s], mask[s], K, g_wc, gaps=(1, 4), steps=150, ends=(true[s][0], true[s][-1]))
+    np.testing.assert_allclose(held[0], true[s][0], atol=1e-12)  # the chain starts at the known first pose
+    assert _angle(held[-1], true[s][-1]) < 1e-3 and np.linalg.norm(held[-1, :3, 3] - true[s][-1, :3, 3]) < 1e-3
+    rms = lambda p: np.sqrt((_angle(true[s], p) ** 2).mean())  # noqa: E731
+    assert rms(held) < rms(free)
+
+
+def test_the_huber_weights_outvote_one_failed_pair():
+    rng = np.random.default_rng(3)
+    n = 60
+    true = accumulated_poses(g.se3_exp(np.concatenate([rng.normal(0, 0.003, (n - 1, 3)), rng.normal(0.03, 0.005, (n - 1, 3))], 1)),
+                             np.eye(4))
+    edges = [(k, true[k:] @ np.linalg.inv(true[:-k])) for k in (1, 2, 4, 8)]
+    edges[0][1][30] = edges[0][1][30] @ g.se3_exp(np.array([0.02, 0, 0, 0.3, 0, 0]))  # one pair 2 cm and 0.3 rad off
+    chain = accumulated_poses(edges[0][1], true[0])
+    plain, robust = (pose_graph(chain, edges, np.zeros(3), huber=h) for h in (None, 1.0))
+    rms = lambda p: np.sqrt((_angle(true, p) ** 2).mean())  # noqa: E731
+    assert rms(robust) < 0.1 * rms(plain) and rms(robust) < 5e-3
+
+
+def test_an_edge_with_its_own_sigma_outweighs_the_others():
+    rng = np.random.default_rng(2)
+    true = accumulated_poses(g.se3_exp(rng.normal(0, 0.02, (29, 6))), np.eye(4))
+    drifted = [(1, (true[1:] @ np.linalg.inv(true[:-1])) @ g.se3_exp(np.array([0, 0, 0, 0, 0, 0.01])))]  # every step 0.01 rad off
+    chain = accumulated_poses(drifted[0][1], true[0])
+    end = (29, (true[-1] @ np.linalg.inv(true[0]))[None], (1e-5, 1e-5))
+    refined = pose_graph(chain, drifted + [end], np.zeros(3))
+    assert _angle(refined[-1], true[-1]) < 1e-3 < _angle(chain[-1], true[-1])
+
+
 def test_accumulated_poses_compose_and_stay_rotations():
     rng = np.random.default_rng(0)
     M = g.se3_exp(rng.normal(0, 0.05, (500, 6)))

@@ -31,6 +31,13 @@ from .warp import project
 CHUNK = 64
 
 
+#: ``sigma`` (m, rad) of the known end pose's edge in :func:`motion_poses`: far tighter than a pair's.
+ENDS_SIGMA = (1e-4, 1e-4)
+#: Huber threshold (whitened residual norm) of :func:`motion_poses`' pose graph: the best of none,
+#: 0.3, 0.5, 0.7, 1, 2, 3 and 5 on the flip-box (docs/guide/demos.md), flat from 0.3 to 1.
+HUBER = 1.0
+
+
 def _grid(uv: torch.Tensor, h: int, w: int) -> torch.Tensor:
     return torch.stack([2 * uv[..., 0] / (w - 1) - 1, 2 * uv[..., 1] / (h - 1) - 1], -1)[:, None]
 
@@ -183,25 +190,33 @@ def _adjoint(T: np.ndarray) -> np.ndarray:
 
 
 def pose_graph(poses: np.ndarray, edges: list[tuple[int, np.ndarray]], centre: np.ndarray, sigma: tuple[float, float] = (0.003, 0.01),
-               iterations: int = 20) -> np.ndarray:
+               iterations: int = 20, huber: float | None = None) -> np.ndarray:
     """Poses ``(N, 4, 4)`` that best agree with measured motions: ``edges`` holds ``(gap, M)``
-    with ``M[t] ≈ g_{t+gap}·g_t⁻¹``; minimizes ``Σ‖log(M⁻¹·g_{t+gap}·g_t⁻¹)‖²`` (translation over
-    ``sigma[0]`` metres, rotation over ``sigma[1]`` radians) by Gauss–Newton over left
+    with ``M[t] ≈ g_{t+gap}·g_t⁻¹`` (or ``(gap, M, sigma)`` with that edge's own ``sigma``);
+    minimizes ``Σ‖log(M⁻¹·g_{t+gap}·g_t⁻¹)‖²`` (translation over ``sigma[0]`` metres, rotation
+    over ``sigma[1]`` radians) by Gauss–Newton over left
     perturbations ``g ← exp(δ)·g``, the first pose held: with ``E = M⁻¹·g_j·g_i⁻¹`` near ``I``,
     ``log E`` moves by ``Ad(M⁻¹)·δ_j − δ_i``. Expressed about ``centre`` (camera frame) so that a
     residual rotation is one about the object, not the camera. Long gaps carry about the same
-    error as short ones but over fewer links: they stop the drift of the accumulated chain."""
+    error as short ones but over fewer links: they stop the drift of the accumulated chain.
+    ``huber``: an edge whose whitened residual norm passes this many sigmas is down-weighted
+    (iteratively reweighted least squares with Huber's weight ``min(1, huber/‖r‖)``), so that one
+    failed pair is outvoted by the edges that span it instead of being spread over the chain."""
     n = len(poses)
     shift = np.eye(4)
     shift[:3, 3] = -np.asarray(centre, dtype=float)
     P = shift @ poses
-    w = np.array([1 / sigma[0]] * 3 + [1 / sigma[1]] * 3)
-    meas = [(np.arange(n - k), np.arange(k, n), np.linalg.inv(shift @ M @ np.linalg.inv(shift))) for k, M in edges]
+    weight = lambda s: np.array([1 / s[0]] * 3 + [1 / s[1]] * 3)  # noqa: E731
+    meas = [(np.arange(n - k), np.arange(k, n), np.linalg.inv(shift @ M @ np.linalg.inv(shift)), weight(rest[0] if rest else sigma))
+            for k, M, *rest in edges]
     for _ in range(iterations):
         rows, cols, vals, res = [], [], [], []
         r0 = 0
-        for i, j, Minv in meas:
+        for i, j, Minv, w in meas:
             r = geo.se3_log(Minv @ P[j] @ np.linalg.inv(P[i])) * w
+            norm = np.linalg.norm(r, axis=1, keepdims=True)
+            root = np.ones_like(norm) if huber is None else np.sqrt(np.minimum(1.0, huber / np.maximum(norm, 1e-300)))
+            r = r * root
             res.append(r.ravel())
             e = r0 + 6 * np.arange(len(i))[:, None, None] + np.arange(6)[None, :, None]  # (E, 6, 1) row indices
             for node, block in ((j, _adjoint(Minv)), (i, -np.broadcast_to(np.eye(6), (len(i), 6, 6)))):
@@ -209,7 +224,7 @@ def pose_graph(poses: np.ndarray, edges: list[tuple[int, np.ndarray]], centre: n
                 keep = np.broadcast_to((node > 0)[:, None, None], (len(i), 6, 6))
                 rows.append(np.broadcast_to(e, (len(i), 6, 6))[keep])
                 cols.append(np.broadcast_to(c, (len(i), 6, 6))[keep])
-                vals.append((w[None, :, None] * block)[keep])
+                vals.append((root[:, :, None] * w[None, :, None] * block)[keep])
             r0 += 6 * len(i)
         J = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(r0, 6 * (n - 1)))
         step = -spsolve((J.T @ J).tocsc(), J.T @ np.concatenate(res))
@@ -222,27 +237,40 @@ def pose_graph(poses: np.ndarray, edges: list[tuple[int, np.ndarray]], centre: n
 
 
 def motion_poses(rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.ndarray, g_wc: np.ndarray, gaps: tuple[int, ...] = (1, 2, 4, 8),
-                 refine_steps: int = 100, **solver) -> np.ndarray:
+                 refine_steps: int = 100, ends: tuple[np.ndarray, np.ndarray] | None = None, huber: float | None = HUBER,
+                 **solver) -> np.ndarray:
     """``(N, 4, 4)`` poses ``cTo`` of one demonstration from its pair motions: the consecutive
     ones accumulated, then the motions across each of ``gaps`` frames solved from that start
     and all of them reconciled (:func:`pose_graph`). The losses fix the object frame only up to a
     constant change; this one has the world's axes at the first frame (``R = R_cw``: the
     demonstrations' convention, an object that starts upright) and its origin at
-    :func:`centred_origin`. ``solver``: :func:`pair_motions`'s ``steps``, ``lr`` and ``consis_weight``
-    (the longer gaps take ``refine_steps`` instead of ``steps``: they start close)."""
+    :func:`centred_origin`. ``ends``: the first and last frames' poses ``cTo``, known (seed 002's
+    semi-supervised setting, §IV.B: the object's start and end poses from landmarks): the chain
+    starts at the first, the pose graph holds the last as one more edge (across the whole video,
+    ``ENDS_SIGMA``), and the object frame is theirs. ``huber``: :func:`pose_graph`'s robust
+    weighting (``None``: plain least squares). ``solver``: :func:`pair_motions`'s
+    ``steps``, ``lr`` and ``consis_weight`` (the longer gaps take ``refine_steps`` instead of
+    ``steps``: they start close)."""
     if not gaps or gaps[0] != 1 or any(b <= a for a, b in zip(gaps, gaps[1:])):
         raise ValueError(f"gaps must rise from 1, got {gaps}")
-    first = np.eye(4)
-    first[:3, :3] = np.asarray(g_wc, dtype=float)[:3, :3].T
+    if ends is None:
+        first = np.eye(4)
+        first[:3, :3] = np.asarray(g_wc, dtype=float)[:3, :3].T
+    else:
+        first = np.asarray(ends[0], dtype=float)
     edges = [(1, pair_motions(rgb, depth, mask, K, **solver))]
     poses = accumulated_poses(edges[0][1], first)
     gaps = [k for k in gaps[1:] if k < len(rgb)]
     for k in gaps:
         start = poses[k:] @ np.linalg.inv(poses[:-k])
         edges.append((k, pair_motions(rgb, depth, mask, K, gap=k, init=start, **{**solver, "steps": refine_steps})))
-    if gaps:
+    if ends is not None:
+        edges.append((len(rgb) - 1, (np.asarray(ends[1], dtype=float) @ np.linalg.inv(first))[None], ENDS_SIGMA))
+    if len(edges) > 1:
         X = np.concatenate([c for c in _centroids(depth, mask, K) if c is not None] or [np.zeros((1, 3))])
-        poses = pose_graph(poses, edges, X.mean(0))
+        poses = pose_graph(poses, edges, X.mean(0), huber=huber)
+    if ends is not None:
+        return poses
     shift = np.eye(4)
     shift[:3, 3] = centred_origin(poses, depth, mask, K)
     return poses @ shift

@@ -19,7 +19,8 @@ takes over for the epochs after. From one constant pose the seed's objective gro
 learned (docs/guide/demos.md): hence the default.
 ``mode="self"`` uses the losses of :mod:`.objective` only; ``mode="semi"`` adds
 the benchmark loss (eq. 11) on the two end frames of each demonstration, whose world poses are
-taken as known (seed 002 §IV.B). A run folder holds ``se3.json`` (the resolved config and what
+taken as known (seed 002 §IV.B), and its motion start holds those poses in the pose graph
+(:func:`.relative_motion.motion_poses` ``ends``). A run folder holds ``se3.json`` (the resolved config and what
 the demonstrations were), ``checkpoint.pt`` (weights, optimizer, RNG, epoch; written atomically
 after each epoch, so ``--resume`` continues a killed run), ``model.pt`` (the final weights) and
 ``metrics.csv``.
@@ -151,10 +152,11 @@ def _pair_poses(poses: list[np.ndarray], rows: np.ndarray) -> torch.Tensor:
     return torch.tensor(np.stack([poses[k][[t, t1]] for k, t, t1 in rows]), dtype=torch.float32)
 
 
-def motion_targets(run: Path, frames: list[dict], K: np.ndarray, steps: int, progress: bool) -> list[np.ndarray]:
+def motion_targets(run: Path, frames: list[dict], K: np.ndarray, steps: int, progress: bool, ends: bool = False) -> list[np.ndarray]:
     """``init="motion"``'s targets: every demonstration's poses from its accumulated pair motions
     (:func:`.relative_motion.motion_poses`, ``steps`` Adam steps per consecutive pair), computed
-    once and kept in ``RUN/motion_poses.npz``."""
+    once and kept in ``RUN/motion_poses.npz``; ``ends`` (the semi-supervised mode): with each
+    demonstration's known first and last poses."""
     from tqdm import tqdm
 
     from .relative_motion import motion_poses
@@ -163,7 +165,8 @@ def motion_targets(run: Path, frames: list[dict], K: np.ndarray, steps: int, pro
     if path.is_file():
         with np.load(path) as z:
             return [z[f"demo_{k}"] for k in range(len(frames))]
-    out = [motion_poses(f["rgb"], f["depth"], f["mask"], K, f["g_wc"], steps=steps, refine_steps=max(1, steps // 3))
+    known = lambda f: (np.linalg.inv(f["g_wc"]) @ f["wTo"][[0, -1]]) if ends else None  # noqa: E731
+    out = [motion_poses(f["rgb"], f["depth"], f["mask"], K, f["g_wc"], steps=steps, refine_steps=max(1, steps // 3), ends=known(f))
            for f in tqdm(frames, desc="pair motions", unit="demo", disable=not progress, leave=False)]
     buf = io.BytesIO()
     np.savez(buf, **{f"demo_{k}": p for k, p in enumerate(out)})
@@ -237,7 +240,7 @@ def _fit(cfg: dict, run: Path, demos: Demonstrations, state: dict | None, progre
     targets = true_poses(frames) if cfg["mode"] == "supervised" else None
     start_epochs = cfg["epochs"] if cfg["init_epochs"] is None else cfg["init_epochs"]
     if targets is None and cfg["init"] == "motion" and start_epochs:
-        targets = motion_targets(run, frames, K, cfg["init_steps"], progress)
+        targets = motion_targets(run, frames, K, cfg["init_steps"], progress, ends=cfg["mode"] == "semi")
     history, start = [], 0
     if state is not None:
         model.load_state_dict(state["model"])
