@@ -12,7 +12,7 @@ def _train(args: argparse.Namespace) -> int:
     config = {"demos": args.demos, "out": args.out, "mode": args.mode, "preset": args.preset, "seed": args.seed,
               "head": args.head, "warp_depth": args.warp_depth,
               "max_gap": args.max_gap, "init": args.init, "resume": args.resume, "progress": not args.quiet}
-    for key in ("epochs", "lr", "batch_size", "init_epochs", "init_steps", "augment_deg"):
+    for key in ("epochs", "lr", "batch_size", "init_epochs", "init_steps", "augment_deg", "lr_schedule"):
         if getattr(args, key) is not None:
             config[key] = getattr(args, key)
     run = train_se3(config)
@@ -63,6 +63,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     tr.add_argument("--augment-deg", type=float,
                     help="during the motion start, turn each pair's camera at random by up to this many degrees, its targets "
                          "with it (default 0: no augmentation)")
+    tr.add_argument("--lr-schedule", choices=["constant", "cosine"], help="Adam's rate: constant (default) or decayed to 0 by a "
+                                                                          "half cosine over the epochs")
     tr.add_argument("--epochs", type=int, help="epochs (default: the preset's)")
     tr.add_argument("--lr", type=float, help="Adam learning rate (default: the preset's)")
     tr.add_argument("--batch-size", type=int, help="pairs per step (default: the preset's)")

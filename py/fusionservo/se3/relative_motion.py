@@ -236,36 +236,42 @@ def pose_graph(poses: np.ndarray, edges: list[tuple[int, np.ndarray]], centre: n
     return np.linalg.inv(shift) @ P
 
 
-def motion_poses(rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.ndarray, g_wc: np.ndarray, gaps: tuple[int, ...] = (1, 2, 4, 8),
-                 refine_steps: int = 100, ends: tuple[np.ndarray, np.ndarray] | None = None, huber: float | None = HUBER,
-                 **solver) -> np.ndarray:
-    """``(N, 4, 4)`` poses ``cTo`` of one demonstration from its pair motions: the consecutive
-    ones accumulated, then the motions across each of ``gaps`` frames solved from that start
-    and all of them reconciled (:func:`pose_graph`). The losses fix the object frame only up to a
+def motion_edges(rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.ndarray, gaps: tuple[int, ...] = (1, 2, 4, 8),
+                 refine_steps: int = 100, **solver) -> list[tuple[int, np.ndarray]]:
+    """The pose graph's edges ``(gap, M)`` of one demonstration: its consecutive pair motions, then
+    the motions across each of ``gaps`` frames solved from their accumulation. ``solver``:
+    :func:`pair_motions`'s ``steps``, ``lr`` and ``consis_weight`` (the longer gaps take
+    ``refine_steps`` instead of ``steps``: they start close)."""
+    if not gaps or gaps[0] != 1 or any(b <= a for a, b in zip(gaps, gaps[1:])):
+        raise ValueError(f"gaps must rise from 1, got {gaps}")
+    edges = [(1, pair_motions(rgb, depth, mask, K, **solver))]
+    poses = accumulated_poses(edges[0][1], np.eye(4))
+    for k in (k for k in gaps[1:] if k < len(rgb)):
+        start = poses[k:] @ np.linalg.inv(poses[:-k])
+        edges.append((k, pair_motions(rgb, depth, mask, K, gap=k, init=start, **{**solver, "steps": refine_steps})))
+    return edges
+
+
+def poses_from_edges(edges: list[tuple[int, np.ndarray]], depth: np.ndarray, mask: np.ndarray, K: np.ndarray, g_wc: np.ndarray,
+                     ends: tuple[np.ndarray, np.ndarray] | None = None, huber: float | None = HUBER) -> np.ndarray:
+    """``(N, 4, 4)`` poses ``cTo`` from :func:`motion_edges`: the consecutive motions accumulated,
+    then every edge reconciled (:func:`pose_graph`). The losses fix the object frame only up to a
     constant change; this one has the world's axes at the first frame (``R = R_cw``: the
     demonstrations' convention, an object that starts upright) and its origin at
     :func:`centred_origin`. ``ends``: the first and last frames' poses ``cTo``, known (seed 002's
     semi-supervised setting, §IV.B: the object's start and end poses from landmarks): the chain
     starts at the first, the pose graph holds the last as one more edge (across the whole video,
     ``ENDS_SIGMA``), and the object frame is theirs. ``huber``: :func:`pose_graph`'s robust
-    weighting (``None``: plain least squares). ``solver``: :func:`pair_motions`'s
-    ``steps``, ``lr`` and ``consis_weight`` (the longer gaps take ``refine_steps`` instead of
-    ``steps``: they start close)."""
-    if not gaps or gaps[0] != 1 or any(b <= a for a, b in zip(gaps, gaps[1:])):
-        raise ValueError(f"gaps must rise from 1, got {gaps}")
+    weighting (``None``: plain least squares)."""
     if ends is None:
         first = np.eye(4)
         first[:3, :3] = np.asarray(g_wc, dtype=float)[:3, :3].T
     else:
         first = np.asarray(ends[0], dtype=float)
-    edges = [(1, pair_motions(rgb, depth, mask, K, **solver))]
     poses = accumulated_poses(edges[0][1], first)
-    gaps = [k for k in gaps[1:] if k < len(rgb)]
-    for k in gaps:
-        start = poses[k:] @ np.linalg.inv(poses[:-k])
-        edges.append((k, pair_motions(rgb, depth, mask, K, gap=k, init=start, **{**solver, "steps": refine_steps})))
+    edges = list(edges)
     if ends is not None:
-        edges.append((len(rgb) - 1, (np.asarray(ends[1], dtype=float) @ np.linalg.inv(first))[None], ENDS_SIGMA))
+        edges.append((len(poses) - 1, (np.asarray(ends[1], dtype=float) @ np.linalg.inv(first))[None], ENDS_SIGMA))
     if len(edges) > 1:
         X = np.concatenate([c for c in _centroids(depth, mask, K) if c is not None] or [np.zeros((1, 3))])
         poses = pose_graph(poses, edges, X.mean(0), huber=huber)
@@ -274,3 +280,11 @@ def motion_poses(rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.nda
     shift = np.eye(4)
     shift[:3, 3] = centred_origin(poses, depth, mask, K)
     return poses @ shift
+
+
+def motion_poses(rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.ndarray, g_wc: np.ndarray, gaps: tuple[int, ...] = (1, 2, 4, 8),
+                 refine_steps: int = 100, ends: tuple[np.ndarray, np.ndarray] | None = None, huber: float | None = HUBER,
+                 **solver) -> np.ndarray:
+    """``(N, 4, 4)`` poses ``cTo`` of one demonstration from its pair motions:
+    :func:`poses_from_edges` of :func:`motion_edges` (their arguments)."""
+    return poses_from_edges(motion_edges(rgb, depth, mask, K, gaps, refine_steps, **solver), depth, mask, K, g_wc, ends, huber)

@@ -58,8 +58,11 @@ FORMAT_VERSION = 1
 META = "se3.json"
 MODES = ("self", "semi", "supervised")
 INITS = ("motion", "none")
+#: ``constant``: Adam at ``lr`` throughout; ``cosine``: ``lr`` decayed to 0 over the epochs (half a cosine).
+LR_SCHEDULES = ("constant", "cosine")
 DEFAULTS = {"demos": None, "out": None, "mode": "self", "preset": "cpu", "seed": 0, "bench_weight": 10.0, "head": "twist",
             "warp_depth": "completed", "max_gap": 1, "init": "motion", "init_epochs": None, "init_steps": 300, "augment_deg": 0.0,
+            "lr_schedule": "constant",
             "weights": asdict(LossWeights()), **PRESETS["cpu"]}
 RUNTIME = ("resume", "progress")
 
@@ -97,6 +100,8 @@ def resolve(config: Mapping) -> dict:
     if isinstance(cfg["augment_deg"], bool) or not isinstance(cfg["augment_deg"], (int, float)) \
             or not 0 <= cfg["augment_deg"] <= 30:
         raise ValueError(f"augment_deg (the largest virtual camera rotation, degrees) must be in [0, 30], got {cfg['augment_deg']!r}")
+    if cfg["lr_schedule"] not in LR_SCHEDULES:
+        raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {cfg['lr_schedule']!r}")
     if not whole(cfg["init_steps"], 1):
         raise ValueError(f"init_steps must be an integer ≥ 1, got {cfg['init_steps']!r}")
     if isinstance(cfg["max_gap"], bool) or not isinstance(cfg["max_gap"], int) or cfg["max_gap"] < 1:
@@ -213,8 +218,8 @@ def train_se3(config: Mapping) -> Path:
             if not resume:
                 raise RunError(f"{run} already holds an se3 run; pass resume=True (--resume) to continue it or choose another --out")
             same = lambda c: {k: v for k, v in c.items() if k != "epochs"}  # noqa: E731 (more epochs: the usual resume)
-            # runs from before augment_deg existed trained without it
-            if same({"augment_deg": 0.0, **saved["config"]}) != same(json.loads(json.dumps(cfg))):
+            # runs from before augment_deg and lr_schedule existed trained without them
+            if same({"augment_deg": 0.0, "lr_schedule": "constant", **saved["config"]}) != same(json.loads(json.dumps(cfg))):
                 raise RunError(f"{run} was trained with another config; --resume continues a run with the same one "
                                "(only --epochs may change)")
             clear_stale_writes(run)
@@ -250,6 +255,9 @@ def _fit(cfg: dict, run: Path, demos: Demonstrations, state: dict | None, progre
     Kt = torch.tensor(K)
     for epoch in range(start, cfg["epochs"]):
         t0 = time.perf_counter()
+        if cfg["lr_schedule"] == "cosine":
+            for group in opt.param_groups:
+                group["lr"] = cfg["lr"] * 0.5 * (1 + math.cos(math.pi * epoch / cfg["epochs"]))
         rng = np.random.default_rng([cfg["seed"], epoch])
         order = rng.permutation(len(pairs))[: cfg["pairs_per_epoch"] or len(pairs)]
         model.train()
