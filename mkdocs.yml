@@ -63,6 +63,7 @@ nav:
       - Closed loop with cpu-preset policies: findings/closed-loop-cpu-preset.md
       - Seed 000's label law: findings/label-law.md
       - SURF repeatability: findings/surf-repeatability.md
+      - "Seed 002: poses and imitation": findings/seed002-pose-and-imitation.md
   - Guarantees: guarantees.md
   - Benchmarks: benchmarks.md
   - Layout and dependencies: layout.md

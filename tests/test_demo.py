@@ -57,9 +57,9 @@ def test_quick_demo_writes_the_whole_report(tmp_path, capsys):
     with Image.open(tmp_path / summary["picture"]) as gif:
         assert gif.format == "GIF" and gif.n_frames > 1 and gif.size == (3 * 128, 128)
     assert f"]({summary['picture']})" in index
-    # Seed 002: demonstrations, the pose network and its errors, the UR5 imitating both nominals.
+    # Seed 002: demonstrations, the pose network and its errors, the UR5 imitating the three nominals.
     s2 = summary["seed002"]
-    assert s2["task"] == "flip-box" and sum(s2["frames"]) == 150 and set(s2["imitation"]) == {"truth", "network"}
+    assert s2["task"] == "flip-box" and sum(s2["frames"]) == 150 and set(s2["imitation"]) == {"truth", "network", "motion"}
     assert s2["imitation"]["truth"]["stop"] is None and s2["imitation"]["truth"]["errors"]["vs_nominal"]["position_m"] < 2e-3
     assert np.isfinite(s2["pose"]["e_pos_m"]) and "## Seed 002" in index
     for fig in ("seed002/se3/eval/trajectories.png", "seed002/imitation-truth/object_pose.png"):

@@ -238,7 +238,8 @@ def run_demo(out: str | os.PathLike = "runs/demo", quick: bool = False, progress
 
 def _seed002(out: Path, budget: DemoBudget, log: list, progress: bool) -> dict:
     """Seed 002 on the flipping box: demonstrations → pose network → its errors → imitation by the
-    UR5 of the nominal trajectory learned from the ground truth and from the network."""
+    UR5 of the nominal trajectory learned from the ground truth, from the network and from the
+    accumulated pair motions the network started from."""
     from .data.demos import DemoSettings, generate_demos
     from .imitation import imitate
     from .se3.evaluate import evaluate_se3
@@ -251,12 +252,13 @@ def _seed002(out: Path, budget: DemoBudget, log: list, progress: bool) -> dict:
                                                            "progress": progress, **dict(budget.seed002_train)})
     metrics = _stage("seed 002 evaluate", log, evaluate_se3, run)
     # The demo owns its report folder: a rerun replaces its imitations.
+    sources = {"truth": {}, "network": {"model": run}, "motion": {"model": run, "estimates": "motion"}}
     imitations = {source: _stage(f"seed 002 imitation ({source})", log, imitate, demos.root, out / f"imitation-{source}",
-                                 model=None if source == "truth" else run, overwrite=True)
-                  for source in ("truth", "network")}
+                                 overwrite=True, **kw) for source, kw in sources.items()}
     return {"task": "flip-box", "frames": [d.info["frames"] for d in demos.demos], "size": list(budget.seed002_size),
             "train": dict(budget.seed002_train), "pose": {k: metrics[k] for k in ("e_pos_m", "e_ori_rad", "aligned_e_pos_m",
                                                                                    "aligned_e_ori_rad")},
+            "accumulated": {k: metrics["accumulated_motion"][k] for k in ("e_pos_m", "e_ori_rad")},
             "imitation": {k: {"stop": v["stop"], "tracked": v["tracked"], "steps": v["steps"], "errors": v["errors"],
                               "final": v["final"]} for k, v in imitations.items()}}
 
@@ -279,7 +281,9 @@ def _seed002_lines(s: dict) -> list[str]:
             f"against the ground truth: E_pos {p['e_pos_m']:.3f} m, E_ori {p['e_ori_rad']:.2f} rad (after the best constant "
             f"offset {p['aligned_e_pos_m']:.3f} m, {p['aligned_e_ori_rad']:.2f} rad; seed 002 Table I: 0.0749 m, 0.212 rad).", "",
             "The UR5, on a new base pose, holds the box and tracks the nominal object trajectory learned (trajectory "
-            "learning, seed 002 §VI) from the ground-truth poses or from the network's estimates (open loop):", "",
+            "learning, seed 002 §VI) from the ground-truth poses, from the network's estimates or from the accumulated pair "
+            f"motions the network started from (no labels; E_pos {s['accumulated']['e_pos_m']:.3f} m, E_ori "
+            f"{s['accumulated']['e_ori_rad']:.2f} rad), open loop:", "",
             _table(rows, ["nominal from", "poses tracked", "stop", "executed vs nominal (RMS)", "worst demonstration vs executed (RMS)",
                           "nominal vs the ground truth's (registered in time)"]), "",
             "![pose estimates](seed002/se3/eval/trajectories.png)", "",
