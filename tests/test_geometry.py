@@ -379,3 +379,16 @@ class TestReliability:
         out = g.so3_exp(np.zeros((1,) * 31 + (3,)))
         assert out.shape == (1,) * 31 + (3, 3)
         np.testing.assert_array_equal(out.reshape(3, 3), np.eye(3))
+
+
+def test_chordal_mean_against_scipy_and_symmetric_cases():
+    rng = np.random.default_rng(4)
+    T = g.se3_exp(rng.normal(0, 0.2, (20, 6)))
+    M = g.chordal_mean(T)
+    # scipy's Rotation.mean is the same chordal (Frobenius) L2 mean of the rotations
+    np.testing.assert_allclose(M[:3, :3], Rotation.from_matrix(T[:, :3, :3]).mean().as_matrix(), atol=1e-10)
+    np.testing.assert_allclose(M[:3, 3], T[:, :3, 3].mean(0), atol=1e-12)
+    pair = g.se3_exp(np.array([[0.1, 0, 0, 0.3, 0, 0], [-0.1, 0, 0, -0.3, 0, 0]]))
+    np.testing.assert_allclose(g.chordal_mean(pair), np.eye(4), atol=1e-12)  # ±θ about one axis average to none
+    with pytest.raises(ValueError, match=r"\(N, 4, 4\)"):
+        g.chordal_mean(np.eye(4))

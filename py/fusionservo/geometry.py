@@ -108,6 +108,19 @@ def se3_exp(xi: ArrayLike) -> np.ndarray:
     return _unary(_core.se3_exp, xi, (6,), "xi", (4, 4))
 
 
+def chordal_mean(T: ArrayLike) -> np.ndarray:
+    """The chordal mean ``4×4`` of rigid transforms ``(N, 4, 4)``: the rotation nearest the sum of
+    their rotations (SVD, det +1), the mean of their translations."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.ndim != 3 or T.shape[1:] != (4, 4) or len(T) == 0:
+        raise ValueError(f"T must be (N, 4, 4) transforms with N ≥ 1, got shape {T.shape}")
+    u, _, vt = np.linalg.svd(T[:, :3, :3].sum(0))
+    out = np.eye(4)
+    out[:3, :3] = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+    out[:3, 3] = T[:, :3, 3].mean(0)
+    return out
+
+
 def se3_log(T: ArrayLike) -> np.ndarray:
     """Twists ``ξ = (v, ω)`` ``(..., 6)`` with ``exp(ξ^) = T``, |ω| ∈ [0, π], of 4×4 transforms."""
     return _unary(_core.se3_log, T, (4, 4), "T", (6,))

@@ -15,9 +15,9 @@ accumulated motions), ``log`` (the MCAP episode log), ``plot``, ``run`` (``fusio
 from .errors import pose_errors, registered_errors, rms_errors
 from .run import imitate
 from .support import rest_on_table
-from .track import Execution, grasp_mean, track, track_closed_loop
+from .track import Execution, track, track_closed_loop
 from .watch import NetworkEstimator, Watcher
 from .workcell import Workcell, axial_grasp
 
-__all__ = ["imitate", "track", "track_closed_loop", "grasp_mean", "Execution", "Workcell", "axial_grasp", "Watcher",
+__all__ = ["imitate", "track", "track_closed_loop", "Execution", "Workcell", "axial_grasp", "Watcher",
            "NetworkEstimator", "rest_on_table", "pose_errors", "registered_errors", "rms_errors"]

@@ -92,6 +92,8 @@ def imitate(demos: str | os.PathLike, out: str | os.PathLike, model: str | os.Pa
         raise ValueError(f"estimates must be one of {ESTIMATES}, got {estimates!r}")
     if closed_loop and model is None:
         raise ValueError("a closed loop needs the se3 run (--model) whose network estimates the held object's pose")
+    if isinstance(image_every, bool) or not isinstance(image_every, (int, np.integer)) or image_every < 1:
+        raise ValueError(f"image_every must be an int ≥ 1, got {image_every!r}")
     out = Path(out)
     d = load_demos(demos)
     workcell = workcell or Workcell()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numpy as np
 
@@ -29,8 +30,6 @@ def motion_estimates(demos: Demonstrations, run: str | os.PathLike) -> list[np.n
     """Per demonstration, ``N_k×4×4`` the se(3) run's accumulated pair motions with their pose graph
     (``RUN/motion_poses.npz``, the start its network regressed onto, Table I's first row) moved to
     the world, ``g_wc·g_co``: offline estimates from the whole video, no ground truth."""
-    from pathlib import Path
-
     path = Path(run) / "motion_poses.npz"
     if not path.is_file():
         raise ValueError(f"{path} not found: the accumulated motions exist only for a run trained with init='motion'")

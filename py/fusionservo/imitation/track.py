@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import _core
+from .. import geometry as g
 from .errors import pose_errors
 from .workcell import Workcell
 
@@ -79,15 +80,6 @@ def track(g_wo: np.ndarray, workcell: Workcell | None = None, dt: float = 1 / 30
     return Execution(joints, np.asarray(out["times"]), workcell.object_poses(_forward(joints)), g_wo, out["stop"])
 
 
-def grasp_mean(grasps: np.ndarray) -> np.ndarray:
-    """The chordal mean of ``N×4×4`` grasps: the rotation nearest the sum of their rotations, the mean translation."""
-    u, _, vt = np.linalg.svd(grasps[:, :3, :3].sum(0))
-    out = np.eye(4)
-    out[:3, :3] = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
-    out[:3, 3] = grasps[:, :3, 3].mean(0)
-    return out
-
-
 def track_closed_loop(g_wo: np.ndarray, observe: Observer, workcell: Workcell | None = None, dt: float = 1 / 30,
                       warmup: int = 30, gate: tuple[float, float] = (0.05, 0.2)) -> Execution:
     """Tracks ``g_wo`` as :func:`track` does, correcting the grasp from a camera as it goes.
@@ -96,7 +88,7 @@ def track_closed_loop(g_wo: np.ndarray, observe: Observer, workcell: Workcell | 
     Then at every step the camera's estimate ``ĝ_wo`` of where the object stands gives a measured
     grasp ``ĝ_wo⁻¹·g_wb·g_bf(q)``; the grasp the next target ``g_wb⁻¹·g_wo(t+1)·ĝ_oe`` is computed
     with is the assumed one for the first ``warmup`` steps, then the chordal mean
-    (:func:`grasp_mean`) of every grasp measured so far, since the hold is rigid: a constant grasp
+    (:func:`fusionservo.geometry.chordal_mean`) of every grasp measured so far, since the hold is rigid: a constant grasp
     error is removed as the estimates' errors average out, and no single frame's error reaches
     the arm whole. A measured grasp farther than ``gate`` (metres, radians) from the assumed one
     is discarded: a hold cannot be that far off, the estimate is (the flip-box network of the
@@ -133,7 +125,7 @@ def track_closed_loop(g_wo: np.ndarray, observe: Observer, workcell: Workcell | 
         used.append(bool(dp[0] <= gate[0] and angle[0] <= gate[1]))
         if used[-1]:
             measured.append(grasp)
-        grasps.append(grasp_mean(np.stack(measured)) if len(measured) > warmup else workcell.g_oe)
+        grasps.append(g.chordal_mean(np.stack(measured)) if len(measured) > warmup else workcell.g_oe)
         if t + 1 == len(g_wo):
             break
         target = workcell.flange_targets(g_wo[t + 1 : t + 2], grasps[-1])[0]

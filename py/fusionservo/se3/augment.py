@@ -18,17 +18,14 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .. import geometry as g
+
 
 def random_rotations(rng: np.random.Generator, n: int, max_deg: float) -> np.ndarray:
     """``n×3×3`` rotations about axes uniform on the sphere by angles uniform in ``[0, max_deg]``."""
     axes = rng.standard_normal((n, 3))
     axes /= np.linalg.norm(axes, axis=1, keepdims=True)
-    angles = np.radians(rng.uniform(0.0, max_deg, n))
-    k = np.zeros((n, 3, 3))
-    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -axes[:, 2], axes[:, 1], -axes[:, 0]
-    k -= np.swapaxes(k, 1, 2)
-    s, c = np.sin(angles)[:, None, None], (1 - np.cos(angles))[:, None, None]
-    return np.eye(3) + s * k + c * (k @ k)
+    return g.so3_exp(axes * np.radians(rng.uniform(0.0, max_deg, n))[:, None])
 
 
 def rotate_views(rgb: torch.Tensor, depth: torch.Tensor, mask: torch.Tensor, poses: torch.Tensor, K: np.ndarray,

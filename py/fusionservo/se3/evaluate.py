@@ -29,12 +29,7 @@ from .train import load_se3_run, predict, resized_frames, rms_errors
 def best_offset(estimated: np.ndarray, true: np.ndarray) -> np.ndarray:
     """The constant ``T`` (4×4) closest to ``wTo⁻¹·ĝ_wo`` over the frames: the rotation nearest the
     mean of their rotations (SVD), the mean of their translations."""
-    rel = np.linalg.inv(true) @ estimated
-    u, _, vt = np.linalg.svd(rel[:, :3, :3].sum(0))
-    R = u @ np.diag([1, 1, np.linalg.det(u @ vt)]) @ vt
-    out = np.eye(4)
-    out[:3, :3], out[:3, 3] = R, rel[:, :3, 3].mean(0)
-    return out
+    return g.chordal_mean(np.linalg.inv(true) @ estimated)
 
 
 def evaluate_se3(run: str | os.PathLike, demos: str | os.PathLike | None = None) -> dict:
