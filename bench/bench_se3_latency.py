@@ -6,7 +6,7 @@ CPU (issue 14's target: ≤ 5 ms on 2 cores), against torch eager on the same fr
 One frame at a time, as in the loop: the resize to the network's input (RGB area-averaged, depth
 nearest: ``fusionservo.se3.export.estimator_input``) plus the estimator (encoder and head, no
 decoder) exported by ``fusionservo se3 export``. With ``--run`` it times that run's export
-(written if missing); without, a network of ``--preset``'s shape with its initial weights,
+(written if missing); without, the default network of ``--preset``'s shape with its initial weights,
 exported to a temporary folder (the latency does not depend on the weights). Frames are a
 rendered flipping box when no run is given. Prints JSON: median and 95th-percentile ms per
 frame of each, their ratio, and whether the target holds.
@@ -31,9 +31,8 @@ sys.path.insert(0, os.path.dirname(__file__))
 from fusionservo.data.demos import DemoSettings, generate_demos, load_demos  # noqa: E402
 from fusionservo.learn.export import export_module  # noqa: E402
 from fusionservo.se3.export import _Estimator, estimator_input, export_se3  # noqa: E402
-from fusionservo.se3.network import PoseUNet  # noqa: E402
 from fusionservo.se3.presets import PRESETS  # noqa: E402
-from fusionservo.se3.train import load_se3_run  # noqa: E402
+from fusionservo.se3.train import build_model, load_se3_run, resized_frames, resolve  # noqa: E402
 
 TARGET_MS = 5.0
 
@@ -71,26 +70,30 @@ def main() -> int:
             export_se3(args.run)
         d = load_demos(meta["config"]["demos"])
     else:
-        p = PRESETS[args.preset]
-        size = tuple(p["input_size"])
-        net = PoseUNet(size, p["width"], p["levels"], p["hidden"]).eval()
-        path = tmp / "pose.onnx"
-        export_module(_Estimator(net), torch.rand(4, 4, *size), path, "onnx")
         d = generate_demos(tmp / "demos", "flip-box", DemoSettings(frames=3 * max(2, args.frames) + 3), progress=False)
+        cfg = resolve({"demos": str(d.root), "out": str(tmp / "run"), "preset": args.preset})  # the default network
+        size = tuple(cfg["input_size"])
+        f, K = resized_frames(d, size)
+        net = build_model(cfg, K).eval()
+        path = tmp / "pose.onnx"
+        export_module(_Estimator(net), net.input_of(*(torch.tensor(f[0][k][:4]) for k in ("rgb", "depth", "mask"))), path, "onnx")
     demo = d.demos[0]
     n = min(args.frames, len(demo.left))
-    frames = [(np.asarray(demo.left[t]), np.asarray(demo.depth[t])) for t in range(n)]
+    moving = next(o["id"] for o in d.meta["objects"] if o["moving"])
+    masked = net.inputs == "rgbdm"  # the mask is resized (and passed) only to a network that takes it
+    frames = [(np.asarray(demo.left[t]), np.asarray(demo.depth[t]), np.asarray(demo.mask[t]) == moving if masked else None)
+              for t in range(n)]
     options = ort.SessionOptions()
     options.intra_op_num_threads = args.threads
     options.inter_op_num_threads = 1
     session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
 
-    def onnx_frame(rgb, depth):
-        return session.run(None, {"input": estimator_input(rgb, depth, size)})[0]
+    def onnx_frame(rgb, depth, mask):
+        return session.run(None, {"input": estimator_input(rgb, depth, size, mask)})[0]
 
-    def torch_frame(rgb, depth):
+    def torch_frame(rgb, depth, mask):
         with torch.no_grad():
-            return net.pose(torch.from_numpy(estimator_input(rgb, depth, size)))
+            return net.pose(torch.from_numpy(estimator_input(rgb, depth, size, mask)))
 
     ours, eager = times_ms(onnx_frame, frames), times_ms(torch_frame, frames)
     report = {"frame": list(np.asarray(demo.left[0]).shape[:2]), "input_size": list(size), "threads": args.threads, "frames": n,

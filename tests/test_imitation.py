@@ -246,3 +246,26 @@ def test_the_held_object_is_a_collider_against_the_arm():
     assert ex.stop is not None and "the held object hits link" in ex.stop
     with pytest.raises(ValueError, match="V×3"):
         Workcell().holding(box[:, :2])
+
+
+def test_the_watchers_network_estimate_is_the_networks_estimate_of_the_demonstration_frame(demos, tmp_path):
+    from fusionservo.data.demos import load_demos
+    from fusionservo.imitation import NetworkEstimator, Watcher
+    from fusionservo.imitation.sources import network_estimates
+    from fusionservo.se3.train import train_se3
+
+    # The default network takes the mask: the watcher must hand it the one it renders.
+    run = train_se3({"demos": str(demos), "out": str(tmp_path / "run"), "input_size": [32, 64], "width": 4, "levels": 2,
+                     "hidden": 16, "epochs": 1, "pairs_per_epoch": 12, "batch_size": 6, "progress": False, "init": "none"})
+    d = load_demos(demos)
+    offline = network_estimates(d, run)[0]
+    watcher = Watcher(d, view=0)
+    estimator = NetworkEstimator(run, watcher)
+    assert estimator.model.inputs == "rgbdm"
+    truth = np.asarray(d.demos[0].object_poses)[:, 0]
+    for t in (0, 20, 40):
+        rgb, depth, mask = watcher.frame(t, truth[t])
+        # The watcher stands at demonstration 0's camera with its sensor seed: it renders that demonstration's frame.
+        np.testing.assert_array_equal(rgb, d.demos[0].left[t])
+        np.testing.assert_array_equal(mask, np.asarray(d.demos[0].mask[t]) == watcher.moving)
+        np.testing.assert_allclose(estimator(t, truth[t]), offline[t], atol=1e-5)

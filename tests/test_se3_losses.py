@@ -2,6 +2,7 @@
 Rust one, the warp of eqs. 2–4 against the scene engine's rendered depth of the next frame, and
 the losses' values and gradients at and away from the true poses."""
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -9,7 +10,7 @@ import torch
 from fusionservo import geometry as g
 from fusionservo.data.demos import DemoSettings, camera_matrix, generate_demos
 from fusionservo.se3.lie import inverse, se3_exp, se3_log, twist_of
-from fusionservo.se3.network import PoseUNet
+from fusionservo.se3.network import PoseUNet, network_input
 from fusionservo.se3.losses import autoencoder_loss, depth_loss, volume_box, volume_loss
 from fusionservo.se3.warp import moved_points, pair_losses, project, sample, backproject
 
@@ -70,6 +71,43 @@ def test_the_pose_head_turns_the_object_about_its_own_origin():
     assert np.linalg.norm(moved["twist"].numpy() - [0.0, 0.0, 1.0], axis=1).min() > 0.1  # swung about the camera
     with pytest.raises(ValueError, match="head must be one of"):
         PoseUNet((32, 64), width=4, levels=2, head="quaternion")
+    with pytest.raises(ValueError, match="rotation must be one of"):
+        PoseUNet((32, 64), width=4, levels=2, head="twist", rotation="6d")
+
+
+def test_the_6d_head_starts_where_the_pose_head_does_and_gives_its_pose():
+    torch.manual_seed(0)
+    nets = {r: PoseUNet((32, 64), width=4, levels=2, hidden=8, head="pose", rotation=r).eval() for r in ("vector", "6d")}
+    x = torch.rand(2, 4, 32, 64)
+    with torch.no_grad():
+        out = {r: n(x) for r, n in nets.items()}
+        np.testing.assert_allclose(out["6d"].g.numpy(), out["vector"].g.numpy(), atol=1e-7)  # the object 1 m ahead
+        nets["6d"].head[-1].bias[3:9] = torch.tensor([0.0, 1.0, 0.0, -1.0, 0.0, 0.0])  # a quarter turn about z
+        o = nets["6d"](x)
+    np.testing.assert_allclose(o.g[:, :3, :3].numpy(), [g.so3_exp(np.array([0, 0, np.pi / 2]))] * 2, atol=1e-6)
+    np.testing.assert_allclose(se3_exp(o.xi).numpy(), o.g.numpy(), atol=1e-6)  # xi is the log of the same pose
+
+
+def test_the_anchored_head_starts_at_the_masks_depth_centroid(box_pair):
+    frames, K = box_pair
+    view, cTo = frames[0]
+    depth = np.where(np.arange(view.depth.size).reshape(view.depth.shape) % 7 == 0, np.nan, view.depth)  # some lost
+    mask = view.mask == 2
+    v, u = np.nonzero(mask & np.isfinite(depth))
+    # Independent reference: OpenCV's undistortPoints (no distortion) is K⁻¹ applied to the pixels.
+    rays = cv2.undistortPoints(np.stack([u, v], 1).astype(np.float64)[:, None], K.numpy(), None)[:, 0]
+    expected = (np.c_[rays, np.ones(len(u))] * depth[v, u][:, None]).mean(0)
+    torch.manual_seed(0)
+    net = PoseUNet(mask.shape, width=4, levels=2, hidden=8, head="anchored", inputs="rgbdm", K=K.numpy()).eval()
+    x = network_input(torch.tensor(view.rgb)[None], torch.tensor(depth)[None], torch.tensor(mask)[None])
+    with torch.no_grad():
+        t = se3_exp(net(x).xi.double())[0, :3, 3].numpy()
+    np.testing.assert_allclose(t, expected, atol=1e-4)
+    assert np.linalg.norm(t - cTo[:3, 3]) < 0.05  # the visible surface's centroid is near the box's centre
+    with pytest.raises(ValueError, match="needs the mask in the input"):
+        PoseUNet((32, 64), width=4, levels=2, head="anchored", K=K.numpy())
+    with pytest.raises(ValueError, match=r"input must be \(B, 5, H, W\)"):
+        net(x[:, :4])
 
 
 @pytest.fixture(scope="module")
@@ -252,6 +290,54 @@ def test_the_logarithm_inverts_the_exponential_and_matches_the_rust_one():
     assert torch.autograd.gradcheck(lambda t: se3_log(se3_exp(t)), (x,), eps=1e-6, atol=1e-5)
 
 
+def test_the_exported_logarithm_takes_the_axis_near_pi(tmp_path):
+    import onnxruntime as ort
+
+    from fusionservo.se3.lie import se3_log
+
+    class Log(torch.nn.Module):
+        def forward(self, T):
+            return se3_log(T)
+
+    rng = np.random.default_rng(3)
+    xi = rng.normal(0, 1, (12, 6))
+    angles = np.r_[rng.uniform(0.01, 3.0, 6), np.pi - np.logspace(-5, -2.5, 6)]
+    xi[:, 3:] *= (angles / np.linalg.norm(xi[:, 3:], axis=1))[:, None]
+    T = g.se3_exp(xi).astype(np.float32)
+    # Traced away from π, as an export of the 6-D head is: the graph must hold the branch near π too.
+    torch.onnx.export(Log(), (torch.tensor(T[:6]),), str(tmp_path / "log.onnx"), input_names=["T"], output_names=["xi"],
+                      dynamic_axes={"T": {0: "n"}}, opset_version=17, dynamo=False)
+    got = ort.InferenceSession(str(tmp_path / "log.onnx"), providers=["CPUExecutionProvider"]).run(None, {"T": T})[0]
+    np.testing.assert_allclose(got, xi, atol=2e-3)
+
+
+def test_the_6d_rotation_is_gram_schmidt_of_two_columns():
+    from scipy.spatial.transform import Rotation
+
+    from fusionservo.se3.lie import rotation_6d
+
+    R = Rotation.random(32, random_state=5).as_matrix()
+    cols = np.concatenate([R[:, :, 0], R[:, :, 1]], 1)
+    np.testing.assert_allclose(rotation_6d(torch.tensor(cols)).numpy(), R, atol=1e-12)
+    # Any two independent vectors: the scaled, skewed columns give the same rotation back.
+    skewed = np.concatenate([3.0 * R[:, :, 0], 0.5 * R[:, :, 1] + 2.0 * R[:, :, 0]], 1)
+    np.testing.assert_allclose(rotation_6d(torch.tensor(skewed)).numpy(), R, atol=1e-12)
+    with pytest.raises(ValueError, match=r"\(\.\.\., 6\)"):
+        rotation_6d(torch.zeros(2, 3))
+
+
+def test_the_pose_regression_weighs_a_rotation_error_by_its_chord():
+    from fusionservo.se3.objective import pose_regression
+
+    theta, w = 0.2, 0.7
+    target = torch.eye(4, dtype=torch.float64).expand(3, 4, 4)
+    turned = se3_exp(torch.tensor([[0.0, 0.0, 0.0, 0.0, theta, 0.0]] * 3, dtype=torch.float64))
+    moved = target.clone()
+    moved[:, :3, 3] = torch.tensor([0.03, 0.0, -0.04], dtype=torch.float64)
+    assert float(pose_regression(turned, target, w)) == pytest.approx(w * 8 * np.sin(theta / 2) ** 2, rel=1e-12)
+    assert float(pose_regression(moved, target, w)) == pytest.approx(0.05**2, rel=1e-12)
+
+
 def test_the_benchmark_loss_is_zero_for_the_true_camera_frame_pose():
     from fusionservo.se3.losses import bench_loss
 
@@ -259,6 +345,6 @@ def test_the_benchmark_loss_is_zero_for_the_true_camera_frame_pose():
     g_wc = g.se3_exp(rng.normal(0, 0.5, (5, 6)))
     cTo = g.se3_exp(rng.normal(0, 0.5, (5, 6)))
     xi_c, xi_w = g.se3_log(cTo), g.se3_log(g_wc @ cTo)
-    assert bench_loss(torch.tensor(g_wc), torch.tensor(xi_c), torch.tensor(xi_w)) < 1e-20
+    assert bench_loss(torch.tensor(g_wc), se3_exp(torch.tensor(xi_c)), torch.tensor(xi_w)) < 1e-20
     off = torch.tensor(xi_c) + torch.tensor([0.01, 0, 0, 0, 0, 0], dtype=torch.float64)
-    assert bench_loss(torch.tensor(g_wc), off, torch.tensor(xi_w)) > 1e-6
+    assert bench_loss(torch.tensor(g_wc), se3_exp(off), torch.tensor(xi_w)) > 1e-6

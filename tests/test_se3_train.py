@@ -1,6 +1,7 @@
 """Training and evaluating seed 002's pose network from the command line's API: a run folder that
 resumes bit for bit, the semi-supervised term, and the error measure against analytic cases."""
 
+import csv
 import json
 
 import numpy as np
@@ -77,10 +78,15 @@ def test_the_motion_start_fits_the_accumulated_motions_first_and_resumes_bit_for
         train_se3({**cfg, "out": str(tmp_path / "x"), "init_epochs": -1})
 
 
-def test_semi_supervision_adds_the_benchmark_term(demos, tmp_path):
+def test_semi_supervision_adds_the_benchmark_term_after_the_motion_start(demos, tmp_path):
     run = train_se3({"demos": str(demos), "out": str(tmp_path / "s"), "mode": "semi", "epochs": 1, **TINY})
     header = (run / "metrics.csv").read_text().splitlines()[0].split(",")
     assert "bench" in header and json.loads((run / "se3.json").read_text())["mode"] == "semi"
+    # The motion start's targets hold the end poses already: the term joins when the seed's objective takes over.
+    run = train_se3({"demos": str(demos), "out": str(tmp_path / "m"), "mode": "semi", "epochs": 2, **TINY, "init": "motion",
+                     "init_epochs": 1, "init_steps": 20})
+    rows = list(csv.DictReader((run / "metrics.csv").read_text().splitlines()))
+    assert rows[0]["bench"] == "" and float(rows[1]["bench"]) > 0 and rows[0]["target"] != "" and rows[1]["target"] == ""
 
 
 def test_the_supervised_control_fits_the_true_poses(demos, tmp_path):
@@ -99,6 +105,37 @@ def test_bad_configs_are_refused(demos, tmp_path):
         train_se3({"demos": str(demos), "out": str(tmp_path / "x"), **{**TINY, "input_size": [30, 64]}})
     with pytest.raises(ValueError, match="unknown se3 config keys"):
         train_se3({"demos": str(demos), "out": str(tmp_path / "x"), "depth_of_field": 3})
+    with pytest.raises(ValueError, match="needs the mask among the inputs"):
+        train_se3({"demos": str(demos), "out": str(tmp_path / "x"), "head": "anchored", "inputs": "rgbd"})
+    with pytest.raises(ValueError, match="inputs must be one of"):
+        train_se3({"demos": str(demos), "out": str(tmp_path / "x"), "inputs": "rgb"})
+    with pytest.raises(ValueError, match="'6d' needs head 'pose' or 'anchored'"):
+        train_se3({"demos": str(demos), "out": str(tmp_path / "x"), "head": "twist", "rotation": "6d"})
+    assert not (tmp_path / "x").exists()
+
+
+def test_the_rotation_follows_the_head_unless_set():
+    from fusionservo.se3.train import resolve
+
+    base = {"demos": "d", "out": "o"}
+    assert (resolve(base)["head"], resolve(base)["inputs"], resolve(base)["rotation"]) == ("anchored", "rgbdm", "6d")
+    assert resolve({**base, "head": "twist"})["rotation"] == "vector"
+    assert resolve({**base, "head": "pose", "rotation": "vector"})["rotation"] == "vector"
+
+
+def test_a_run_from_before_a_default_changed_resumes_with_its_own_config(demos, tmp_path):
+    cfg = {"demos": str(demos), **TINY, "head": "twist", "inputs": "rgbd"}
+    run = train_se3({**cfg, "out": str(tmp_path / "old"), "epochs": 1})
+    meta = json.loads((run / "se3.json").read_text())
+    for key in ("inputs", "rotation"):  # as a run written before these keys existed
+        del meta["config"][key]
+    del meta["config"]["weights"]["target_rotation"]
+    (run / "se3.json").write_text(json.dumps(meta))
+    plain = {k: v for k, v in cfg.items() if k not in ("head", "inputs")}
+    train_se3({**plain, "head": "twist", "out": str(run), "epochs": 2, "resume": True})  # inputs and rotation: the run's own
+    assert len((run / "metrics.csv").read_text().splitlines()) == 3
+    with pytest.raises(RunError, match=r"another config \(inputs differ\)"):
+        train_se3({**plain, "head": "twist", "inputs": "rgbdm", "out": str(run), "epochs": 3, "resume": True})
 
 
 def test_the_cli_trains_and_evaluates(demos, tmp_path, capsys):
@@ -127,7 +164,8 @@ def test_pairs_up_to_max_gap_skip_frames_without_the_object():
         resolve({"demos": "d", "out": "o", "max_gap": 0})
 
 
-def test_the_exported_estimator_gives_the_networks_poses_without_torch(demos, tmp_path):
+@pytest.mark.parametrize("net", [{"head": "twist", "inputs": "rgbd"}, {}], ids=["seed-twist-rgbd", "default-anchored-6d-rgbdm"])
+def test_the_exported_estimator_gives_the_networks_poses_without_torch(demos, tmp_path, net):
     import onnxruntime as ort
 
     from fusionservo.cli import main
@@ -135,16 +173,19 @@ def test_the_exported_estimator_gives_the_networks_poses_without_torch(demos, tm
     from fusionservo.data.demos import load_demos
     from fusionservo.se3.train import load_se3_run, predict, resized_frames
 
-    run = train_se3({"demos": str(demos), "out": str(tmp_path / "r"), "epochs": 1, **TINY})
+    run = train_se3({"demos": str(demos), "out": str(tmp_path / "r"), "epochs": 1, **TINY, **net})
     assert main(["se3", "export", "--run", str(run)]) == 0
     side = json.loads((run / "export" / "pose.onnx.json").read_text())
     assert side["kind"] == "fusionservo-se3-estimator" and side["parity"]["max_abs_diff"] < 1e-4
+    assert side["input"]["shape"][1] == (4 if net else 5) and side["mask_input"] == (not net)
     session = ort.InferenceSession(str(run / "export" / "pose.onnx"), providers=["CPUExecutionProvider"])
     d = load_demos(demos)
     frames, _ = resized_frames(d, tuple(side["input_size"]))
     expected = predict(load_se3_run(run)[1], frames[1])[:5]
-    got = np.concatenate([session.run(None, {"input": estimator_input(d.demos[1].left[t], d.demos[1].depth[t], side["input_size"])})[0]
-                          for t in range(5)])
+    moving = next(o["id"] for o in d.meta["objects"] if o["moving"])
+    mask = lambda t: None if net else np.asarray(d.demos[1].mask[t]) == moving  # noqa: E731
+    got = np.concatenate([session.run(None, {"input": estimator_input(d.demos[1].left[t], d.demos[1].depth[t], side["input_size"],
+                                                                       mask(t))})[0] for t in range(5)])
     np.testing.assert_allclose(got, expected, atol=1e-4)
     with pytest.raises(ValueError, match="must end in .onnx"):
         export_se3(run, tmp_path / "pose.bin")

@@ -277,7 +277,7 @@ def _seed002_lines(s: dict) -> list[str]:
     return ["## Seed 002: the flipping box", "",
             f"Three demonstrations ({', '.join(map(str, s['frames']))} frames at {s['size'][0]}×{s['size'][1]}), the pose "
             f"network trained self-supervised with {', '.join(f'{k} = {v}' for k, v in s['train'].items())} (the `cpu` preset "
-            "trains 30 epochs and does not reach the seed's accuracy either: see the demonstrations guide). Its errors "
+            "trains 30 epochs; what it reaches is in the demonstrations guide). Its errors "
             f"against the ground truth: E_pos {p['e_pos_m']:.3f} m, E_ori {p['e_ori_rad']:.2f} rad (after the best constant "
             f"offset {p['aligned_e_pos_m']:.3f} m, {p['aligned_e_ori_rad']:.2f} rad; seed 002 Table I: 0.0749 m, 0.212 rad).", "",
             "The UR5, on a new base pose, holds the box and tracks the nominal object trajectory learned (trajectory "

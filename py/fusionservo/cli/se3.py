@@ -10,9 +10,9 @@ def _train(args: argparse.Namespace) -> int:
     from ..se3.train import train_se3
 
     config = {"demos": args.demos, "out": args.out, "mode": args.mode, "preset": args.preset, "seed": args.seed,
-              "head": args.head, "warp_depth": args.warp_depth,
+              "warp_depth": args.warp_depth,
               "max_gap": args.max_gap, "init": args.init, "resume": args.resume, "progress": not args.quiet}
-    for key in ("epochs", "lr", "batch_size", "init_epochs", "init_steps", "augment_deg", "lr_schedule"):
+    for key in ("epochs", "lr", "batch_size", "init_epochs", "init_steps", "augment_deg", "lr_schedule", "head", "inputs", "rotation"):
         if getattr(args, key) is not None:
             config[key] = getattr(args, key)
     run = train_se3(config)
@@ -49,8 +49,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="self: fully self-supervised; semi: + the end poses of each demonstration; supervised: every "
                          "frame's true pose, the control that shows what the network can learn (default self)")
     tr.add_argument("--preset", choices=tuple(PRESETS), default="cpu", help="cpu: ≤ 20 min on 2 cores (default); paper: GPU-sized")
-    tr.add_argument("--head", choices=["twist", "pose"], default="twist",
-                    help="twist: the last layer outputs ξ (the seed's, default); pose: it outputs t and ω, mapped to ξ")
+    tr.add_argument("--head", choices=["twist", "pose", "anchored"],
+                    help="twist: the last layer outputs ξ (the seed's, default); pose: it outputs t and ω, mapped to ξ; "
+                         "anchored: ω and the origin's offset from the mask's depth centroid (needs --inputs rgbdm)")
+    tr.add_argument("--rotation", choices=["vector", "6d"],
+                    help="how the pose and anchored heads output the rotation: a rotation vector (default) or two vectors "
+                         "orthonormalized (Zhou et al. 2019: continuous over full turns)")
+    tr.add_argument("--inputs", choices=["rgbd", "rgbdm"],
+                    help="the network's input channels: rgbd (the seed's, default) or rgbdm, + the object's mask")
     tr.add_argument("--warp-depth", choices=["completed", "sensor"], default="completed",
                     help="depth back-projected in the warp: the network's completed one (the seed's, default) or the sensor's")
     tr.add_argument("--max-gap", type=int, default=1,

@@ -41,7 +41,7 @@ def write_log(path: str | os.PathLike, execution: Execution, watcher: Watcher, w
         for i, (t, q, pose) in enumerate(zip(execution.times, execution.joints, execution.object_poses)):
             t = float(t)
             if i % image_every == 0:
-                rgb, depth = watcher.frame(i, pose)
+                rgb, depth, _ = watcher.frame(i, pose)
                 log.write("/camera/image", t, image_message(t, rgb, "camera"))
                 log.write("/camera/depth", t, image_message(t, depth, "camera"))
             log.write("/object/pose", t, pose_message(t, pose))

@@ -35,12 +35,14 @@ class Watcher:
         self.g_wc = demos.demos[view].g_wc
         self.static = np.asarray(demos.demos[view].object_poses[0, 1:])
         self.sensor = DepthSensor(**demos.meta["sensor"])
+        self.moving = next(o["id"] for o in demos.meta["objects"] if o["moving"])
 
-    def frame(self, step: int, g_wo: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(rgb H×W×3 uint8, depth H×W float32 m, NaN lost)`` of the scene with the object at ``g_wo`` at ``step``."""
+    def frame(self, step: int, g_wo: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(rgb H×W×3 uint8, depth H×W float32 m, NaN lost, the object's mask H×W bool)`` of the
+        scene with the object at ``g_wo`` at ``step``."""
         poses = np.concatenate([np.asarray(g_wo, dtype=np.float64)[None], self.static])
         view = self.demos.scene_at(poses, self.g_wc).render_rgbd(self.g_wc)
-        return view.rgb, self.sensor.apply(view.depth, view.mask, seed=self.seed, frame=step)
+        return view.rgb, self.sensor.apply(view.depth, view.mask, seed=self.seed, frame=step), view.mask == self.moving
 
 
 class NetworkEstimator:
@@ -54,14 +56,15 @@ class NetworkEstimator:
         self.size = tuple(self.meta["config"]["input_size"])
         self.watcher = watcher
 
-    def estimate(self, rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
-        """``4×4`` the object's world pose estimated from one frame."""
+    def estimate(self, rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """``4×4`` the object's world pose estimated from one frame (the mask enters a network with ``inputs="rgbdm"`` only)."""
         import torch
 
         from ..se3.export import estimator_input
 
+        x = estimator_input(rgb, depth, self.size, mask if self.model.inputs == "rgbdm" else None)
         with torch.no_grad():
-            xi = self.model(torch.from_numpy(estimator_input(rgb, depth, self.size))).xi.double().numpy()[0]
+            xi = self.model(torch.from_numpy(x)).xi.double().numpy()[0]
         return self.watcher.g_wc @ g.se3_exp(xi)
 
     def __call__(self, step: int, g_wo: np.ndarray) -> np.ndarray:

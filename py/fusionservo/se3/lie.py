@@ -73,16 +73,28 @@ def so3_log(R: torch.Tensor) -> torch.Tensor:
     factor = torch.where(small, 1 + theta**2 / 6, theta / torch.where(small, torch.ones_like(sin), sin))
     w = s * factor[..., None]
     near_pi = theta > torch.pi - NEAR_PI
-    if near_pi.any():
-        # (R + Rᵀ)/2 = cos θ·I + (1 − cos θ)·n·nᵀ: its column of the largest diagonal is along n.
-        eye = torch.eye(3, dtype=R.dtype, device=R.device)
-        B = ((R + R.transpose(-1, -2)) / 2 - c[..., None, None] * eye) / (1 - c)[..., None, None].clamp(min=1e-12)
-        k = B.diagonal(dim1=-2, dim2=-1).argmax(-1)
-        col = torch.gather(B, -1, k[..., None, None].expand(*B.shape[:-1], 1))[..., 0]
-        n = col / col.norm(dim=-1, keepdim=True)
-        n = torch.where(((n * s).sum(-1) < 0)[..., None], -n, n)  # the side s points to (sin θ > 0)
-        w = torch.where(near_pi[..., None], theta[..., None] * n, w)
-    return w
+    # Both branches always (no data-dependent `if`): an exported graph then has the one near π too.
+    # (R + Rᵀ)/2 = cos θ·I + (1 − cos θ)·n·nᵀ: its column of the largest diagonal is along n.
+    eye = torch.eye(3, dtype=R.dtype, device=R.device)
+    B = ((R + R.transpose(-1, -2)) / 2 - c[..., None, None] * eye) / (1 - c)[..., None, None].clamp(min=1e-12)
+    k = B.diagonal(dim1=-2, dim2=-1).argmax(-1)
+    col = torch.gather(B, -1, k[..., None, None].expand(*B.shape[:-1], 1))[..., 0]
+    n = col / col.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+    n = torch.where(((n * s).sum(-1) < 0)[..., None], -n, n)  # the side s points to (sin θ > 0)
+    return torch.where(near_pi[..., None], theta[..., None] * n, w)
+
+
+def rotation_6d(a: torch.Tensor) -> torch.Tensor:
+    """``(..., 6)`` → ``(..., 3, 3)`` rotations: the two 3-vectors ``a₁, a₂`` Gram–Schmidt
+    orthonormalized into the first two columns, the third their cross product (Zhou et al., "On
+    the continuity of rotation representations in neural networks", CVPR 2019, §4.2). Unlike a
+    rotation vector, it is continuous over all of SO(3): a network can follow a full turn."""
+    if a.shape[-1] != 6:
+        raise ValueError(f"the 6-D rotation representation is (..., 6), got shape {tuple(a.shape)}")
+    b1 = torch.nn.functional.normalize(a[..., :3], dim=-1)
+    a2 = a[..., 3:]
+    b2 = torch.nn.functional.normalize(a2 - (b1 * a2).sum(-1, keepdim=True) * b1, dim=-1)
+    return torch.stack([b1, b2, torch.linalg.cross(b1, b2)], -1)
 
 
 def se3_log(g: torch.Tensor) -> torch.Tensor:

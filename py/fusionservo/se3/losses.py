@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import torch
 
-from .lie import se3_exp, se3_log
+from .lie import se3_log
 from .warp import backproject
 
 
@@ -46,8 +46,8 @@ def depth_loss(depth: torch.Tensor, depth_hat: torch.Tensor) -> torch.Tensor:
     return torch.where(known, err**2, torch.zeros_like(err)).sum() / known.sum().clamp(min=1)
 
 
-def bench_loss(g_wc: torch.Tensor, xi_c: torch.Tensor, xi_w: torch.Tensor) -> torch.Tensor:
-    """Eq. 11 composed, then logged: the mean of ``‖vee(log(g_wc·exp(ξ̂^c))) − ξ̄^w‖²`` over the
-    frames whose world twist ``ξ̄^w`` ``(B, 6)`` is known, ``g_wc = g_wr·g_rc`` ``(B, 4, 4)``
-    (eq. 10), ``ξ̂^c`` ``(B, 6)`` the predictions."""
-    return ((se3_log(g_wc.to(xi_c.dtype) @ se3_exp(xi_c)) - xi_w.to(xi_c.dtype)) ** 2).sum(-1).mean()
+def bench_loss(g_wc: torch.Tensor, g_c: torch.Tensor, xi_w: torch.Tensor) -> torch.Tensor:
+    """Eq. 11 composed, then logged: the mean of ``‖vee(log(g_wc·ĝ^c)) − ξ̄^w‖²`` over the frames
+    whose world twist ``ξ̄^w`` ``(B, 6)`` is known, ``g_wc = g_wr·g_rc`` ``(B, 4, 4)`` (eq. 10),
+    ``ĝ^c = exp(ξ̂^c)`` ``(B, 4, 4)`` the predicted poses."""
+    return ((se3_log(g_wc.to(g_c.dtype) @ g_c) - xi_w.to(g_c.dtype)) ** 2).sum(-1).mean()

@@ -7,12 +7,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import nn
 
-from .lie import twist_of
+from .lie import rotation_6d, se3_exp, se3_log, twist_of
 
-HEADS = ("twist", "pose")
+HEADS = ("twist", "pose", "anchored")
+#: ``rgbd``: the seed's 4 channels; ``rgbdm``: + the object's mask (1 on it, 0 elsewhere), which the seed assumes given.
+INPUTS = ("rgbd", "rgbdm")
+#: How the ``pose`` and ``anchored`` heads output the rotation: a rotation vector ``ω`` or Zhou et al.'s 6-D representation.
+ROTATIONS = ("vector", "6d")
 
 
 def _block(c_in: int, c_out: int) -> nn.Sequential:
@@ -43,10 +48,13 @@ class GridPool(nn.Module):
 
 @dataclass
 class PoseOutput:
-    """``xi`` ``(B, 6)`` twists ``(v, ω)`` of ``cTo``; ``rgb`` ``(B, 3, H, W)`` in [0, 1]; ``depth``
-    ``(B, H, W)`` metres, > 0 everywhere (the completed depth)."""
+    """``xi`` ``(B, 6)`` twists ``(v, ω)`` of ``cTo`` and ``g`` ``(B, 4, 4)`` the same poses (the
+    losses take ``g``: with the 6-D rotation, ``xi`` is its logarithm, discontinuous at π);
+    ``rgb`` ``(B, 3, H, W)`` in [0, 1]; ``depth`` ``(B, H, W)`` metres, > 0 everywhere (the
+    completed depth)."""
 
     xi: torch.Tensor
+    g: torch.Tensor
     rgb: torch.Tensor
     depth: torch.Tensor
 
@@ -61,58 +69,100 @@ class PoseUNet(nn.Module):
     output the translation ``t`` and rotation vector ``ω`` of ``cTo`` and maps them to ``ξ^c``
     (:func:`~.lie.twist_of`): the same features, but a change of ``ω`` turns the object about its
     own origin instead of also swinging it about the camera by ``∂(V(ω)v)/∂ω`` (≈ ‖v‖/2 per
-    radian, half a metre at the table)."""
+    radian, half a metre at the table). ``head="anchored"`` (needs ``inputs="rgbdm"`` and the
+    input size's intrinsics ``K``) outputs ``ω`` and an offset ``Δt`` from the centroid of the
+    mask's back-projected sensor depth: ``t = c + Δt``, so the network no longer regresses where
+    the object is in the image and how far, which the mask and depth already say, only where its
+    origin sits against its visible surface. ``inputs="rgbdm"`` adds the mask as a fifth channel.
+    ``rotation="6d"`` (``pose`` and ``anchored`` heads) outputs the rotation as two vectors
+    orthonormalized (:func:`~.lie.rotation_6d`) instead of ``ω``: no 3-D rotation output can
+    follow a full turn continuously, and the flipping box turns through 2π twice."""
 
     def __init__(self, size: tuple[int, int], width: int = 16, levels: int = 4, hidden: int = 256,
                  depth_scale: float = 1.0, xi_init=(0.0, 0.0, 1.0, 0.0, 0.0, 0.0), pool: tuple[int, int] = (3, 6),
-                 head: str = "twist"):
+                 head: str = "twist", inputs: str = "rgbd", K=None, rotation: str = "vector"):
         super().__init__()
         h, w = size
         if h % 2**levels or w % 2**levels:
             raise ValueError(f"image size {h}×{w} must be divisible by 2^levels = {2**levels}")
         if head not in HEADS:
             raise ValueError(f"head must be one of {HEADS}, got {head!r}")
-        self.head_kind = head
+        if inputs not in INPUTS:
+            raise ValueError(f"inputs must be one of {INPUTS}, got {inputs!r}")
+        if rotation not in ROTATIONS or (rotation == "6d" and head == "twist"):
+            raise ValueError(f"rotation must be one of {ROTATIONS} ('6d' with the pose or anchored head), got {rotation!r} "
+                             f"with head {head!r}")
+        if head == "anchored" and (inputs != "rgbdm" or K is None):
+            raise ValueError("head='anchored' needs the mask in the input (inputs='rgbdm') and the intrinsics K at the input size")
+        self.head_kind, self.inputs, self.rotation = head, inputs, rotation
+        self.channels = 4 + (inputs == "rgbdm")
+        if head == "anchored":
+            # Each pixel's ray K⁻¹·(u, v, 1): a buffer, so a loaded network keeps the K it was trained with.
+            u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+            rays = np.linalg.solve(np.asarray(K, dtype=np.float64), np.stack([u.ravel(), v.ravel(), np.ones(h * w)]))
+            self.register_buffer("rays", torch.tensor(rays.reshape(3, h, w), dtype=torch.float32))
+            xi_init = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # Δt = 0: the origin at the centroid to start with
         chans = [width * 2**k for k in range(levels + 1)]
-        self.down = nn.ModuleList([_block(4, chans[0])] + [_block(chans[k], chans[k + 1]) for k in range(levels)])
+        self.down = nn.ModuleList([_block(self.channels, chans[0])] + [_block(chans[k], chans[k + 1]) for k in range(levels)])
         self.up = nn.ModuleList([nn.ConvTranspose2d(chans[k + 1], chans[k], 2, stride=2) for k in reversed(range(levels))])
         self.merge = nn.ModuleList([_block(2 * chans[k], chans[k]) for k in reversed(range(levels))])
         self.out = nn.Conv2d(chans[0], 4, 1)
         # Pooled to a fixed grid first, so the fully connected layers' size does not grow with the image.
         self.head = nn.Sequential(GridPool(pool), nn.Flatten(), nn.Linear(chans[-1] * pool[0] * pool[1], hidden),
-                                  nn.ReLU(inplace=True), nn.Linear(hidden, 6))
+                                  nn.ReLU(inplace=True), nn.Linear(hidden, 9 if rotation == "6d" else 6))
         nn.init.zeros_(self.head[-1].weight)
-        with torch.no_grad():  # ω = 0 at the start: both heads' outputs are then the same numbers
-            self.head[-1].bias.copy_(torch.as_tensor(xi_init, dtype=torch.float32))
+        # ω = 0 (or the identity's two columns) at the start: every head's outputs are then the same numbers.
+        start = list(xi_init[:3]) + ([1.0, 0.0, 0.0, 0.0, 1.0, 0.0] if rotation == "6d" else list(xi_init[3:]))
+        with torch.no_grad():
+            self.head[-1].bias.copy_(torch.as_tensor(start, dtype=torch.float32))
         self.depth_scale = float(depth_scale)
 
-    def _encode(self, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        if x.ndim != 4 or x.shape[1] != 4:
-            raise ValueError(f"input must be (B, 4, H, W) RGB-D, got shape {tuple(x.shape)}")
+    def input_of(self, rgb: torch.Tensor, depth: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """This network's input (:func:`network_input`, the mask as a channel only for ``inputs="rgbdm"``)."""
+        return network_input(rgb, depth, mask if self.inputs == "rgbdm" else None)
+
+    def centroid(self, x: torch.Tensor) -> torch.Tensor:
+        """``(B, 3)`` the mean camera-frame point of the masked pixels with depth (0 where there is none)."""
+        on = x[:, 4] * (x[:, 3] > 0)
+        return torch.einsum("bhw,chw->bc", on * x[:, 3], self.rays) / on.sum((1, 2)).clamp(min=1.0)[:, None]
+
+    def _encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
+        if x.ndim != 4 or x.shape[1] != self.channels:
+            raise ValueError(f"input must be (B, {self.channels}, H, W) ({self.inputs}), got shape {tuple(x.shape)}")
         skips = []
+        y = x
         for k, block in enumerate(self.down):
-            x = block(x if k == 0 else nn.functional.max_pool2d(x, 2))
-            skips.append(x)
-        xi = self.head(x)
-        if self.head_kind == "pose":
-            xi = twist_of(xi[:, :3], xi[:, 3:])
-        return xi, skips
+            y = block(y if k == 0 else nn.functional.max_pool2d(y, 2))
+            skips.append(y)
+        out = self.head(y)
+        if self.head_kind == "twist":
+            return out, se3_exp(out), skips
+        t = out[:, :3] + (self.centroid(x) if self.head_kind == "anchored" else 0)
+        if self.rotation == "vector":
+            xi = twist_of(t, out[:, 3:])
+            return xi, se3_exp(xi), skips
+        bottom = torch.cat([torch.zeros_like(t), torch.ones_like(t[:, :1])], 1)[:, None]  # from t: the batch stays dynamic in ONNX
+        g = torch.cat([torch.cat([rotation_6d(out[:, 3:]), t[:, :, None]], -1), bottom], -2)
+        return se3_log(g), g, skips
 
     def pose(self, x: torch.Tensor) -> torch.Tensor:
         """Only ``ξ^c`` ``(B, 6)``: the encoder and the head, without the decoder (the estimator in the loop)."""
         return self._encode(x)[0]
 
     def forward(self, x: torch.Tensor) -> PoseOutput:
-        xi, skips = self._encode(x)
+        xi, g, skips = self._encode(x)
         x = skips[-1]
         for up, merge, skip in zip(self.up, self.merge, reversed(skips[:-1])):
             x = merge(torch.cat([up(x), skip], 1))
         y = self.out(x)
-        return PoseOutput(xi, torch.sigmoid(y[:, :3]), self.depth_scale * nn.functional.softplus(y[:, 3]) + 1e-3)
+        return PoseOutput(xi, g, torch.sigmoid(y[:, :3]), self.depth_scale * nn.functional.softplus(y[:, 3]) + 1e-3)
 
 
-def network_input(rgb: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
-    """``(B, 4, H, W)`` from ``rgb`` ``(B, H, W, 3)`` uint8 and ``depth`` ``(B, H, W)`` metres (NaN lost)."""
-    if rgb.ndim != 4 or rgb.shape[-1] != 3 or depth.shape != rgb.shape[:3]:
-        raise ValueError(f"rgb must be (B, H, W, 3) and depth (B, H, W), got {tuple(rgb.shape)} and {tuple(depth.shape)}")
-    return torch.cat([rgb.permute(0, 3, 1, 2).float() / 255, torch.nan_to_num(depth.float(), nan=0.0)[:, None]], 1)
+def network_input(rgb: torch.Tensor, depth: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """``(B, 4, H, W)`` from ``rgb`` ``(B, H, W, 3)`` uint8 and ``depth`` ``(B, H, W)`` metres (NaN
+    lost); ``(B, 5, H, W)`` with ``mask`` ``(B, H, W)`` bool (the object) as the fifth channel."""
+    if rgb.ndim != 4 or rgb.shape[-1] != 3 or depth.shape != rgb.shape[:3] or (mask is not None and mask.shape != depth.shape):
+        raise ValueError(f"rgb must be (B, H, W, 3), depth and mask (B, H, W), got {tuple(rgb.shape)}, {tuple(depth.shape)}"
+                         + ("" if mask is None else f", {tuple(mask.shape)}"))
+    parts = [rgb.permute(0, 3, 1, 2).float() / 255, torch.nan_to_num(depth.float(), nan=0.0)[:, None]]
+    return torch.cat(parts + ([] if mask is None else [mask.float()[:, None]]), 1)

@@ -6,7 +6,8 @@ adds the pairs ``(t, t+2) … (t, t+k)``: larger motions between the two frames;
 and tests on the same frames: self-supervision needs no held-out labels). The frames are resized
 to the preset's input size (area for RGB, nearest for depth and mask, ``K`` scaled about the
 pixel corner). ``mode="supervised"`` is the control that needs labels: the squared error of each
-frame's predicted translation against the true ``cTo``'s plus 0.1 × that of its rotation matrix,
+frame's predicted translation against the true ``cTo``'s plus ``weights.target_rotation`` (default
+1) × that of its rotation matrix,
 nothing else (what the network can learn when the signal is not the question).
 ``init="motion"`` (the default) trains the first ``init_epochs`` epochs (default: all of them)
 with that same regression against poses that need no labels — each demonstration's pair motions
@@ -17,10 +18,10 @@ pair seen by a camera turned at random by up to that many degrees, its targets t
 takes over for the epochs after. From one constant pose the seed's objective grows no rotation
 (``scripts/se3_free_poses.py``), and after a motion start it undoes the rotation the network had
 learned (docs/guide/demos.md): hence the default.
-``mode="self"`` uses the losses of :mod:`.objective` only; ``mode="semi"`` adds
-the benchmark loss (eq. 11) on the two end frames of each demonstration, whose world poses are
-taken as known (seed 002 §IV.B), and its motion start holds those poses in the pose graph
-(:func:`.relative_motion.motion_poses` ``ends``). A run folder holds ``se3.json`` (the resolved config and what
+``mode="self"`` uses the losses of :mod:`.objective` only; ``mode="semi"`` takes the world
+poses of the two end frames of each demonstration as known (seed 002 §IV.B): its motion start
+holds them in the pose graph (:func:`.relative_motion.motion_poses` ``ends``), and the mode's
+objective after the start adds the benchmark loss (eq. 11) on those frames. A run folder holds ``se3.json`` (the resolved config and what
 the demonstrations were), ``checkpoint.pt`` (weights, optimizer, RNG, epoch; written atomically
 after each epoch, so ``--resume`` continues a killed run), ``model.pt`` (the final weights) and
 ``metrics.csv``.
@@ -48,10 +49,8 @@ from .._io import read_json, write_bytes_atomic, write_text_atomic
 from ..data.demos import Demonstrations, load_demos
 from ..learn.run_folder import RunError, load_pt, save_atomic
 from .augment import random_rotations, rotate_views
-from .lie import se3_exp
-from .losses import bench_loss
-from .network import HEADS, PoseUNet, network_input
-from .objective import WARP_DEPTHS, LossWeights, pose_regression, siamese_loss
+from .network import HEADS, INPUTS, ROTATIONS, PoseUNet
+from .objective import WARP_DEPTHS, KnownPoses, LossWeights, pose_regression, siamese_loss
 from .presets import PRESETS
 
 FORMAT_VERSION = 1
@@ -60,9 +59,9 @@ MODES = ("self", "semi", "supervised")
 INITS = ("motion", "none")
 #: ``constant``: Adam at ``lr`` throughout; ``cosine``: ``lr`` decayed to 0 over the epochs (half a cosine).
 LR_SCHEDULES = ("constant", "cosine")
-DEFAULTS = {"demos": None, "out": None, "mode": "self", "preset": "cpu", "seed": 0, "bench_weight": 10.0, "head": "twist",
+DEFAULTS = {"demos": None, "out": None, "mode": "self", "preset": "cpu", "seed": 0, "bench_weight": 10.0, "head": "anchored",
             "warp_depth": "completed", "max_gap": 1, "init": "motion", "init_epochs": None, "init_steps": 300, "augment_deg": 0.0,
-            "lr_schedule": "constant",
+            "lr_schedule": "constant", "inputs": "rgbdm", "rotation": None,
             "weights": asdict(LossWeights()), **PRESETS["cpu"]}
 RUNTIME = ("resume", "progress")
 
@@ -81,6 +80,15 @@ def resolve(config: Mapping) -> dict:
         raise ValueError(f"warp_depth must be one of {WARP_DEPTHS}, got {cfg['warp_depth']!r}")
     if cfg["head"] not in HEADS:
         raise ValueError(f"head must be one of {HEADS}, got {cfg['head']!r}")
+    if cfg["inputs"] not in INPUTS:
+        raise ValueError(f"inputs must be one of {INPUTS}, got {cfg['inputs']!r}")
+    if cfg["head"] == "anchored" and cfg["inputs"] != "rgbdm":
+        raise ValueError("head 'anchored' needs the mask among the inputs: set inputs 'rgbdm'")
+    if cfg["rotation"] is None:  # the head's own: the twist head has no rotation output of its own
+        cfg["rotation"] = "vector" if cfg["head"] == "twist" else "6d"
+    if cfg["rotation"] not in ROTATIONS or (cfg["rotation"] == "6d" and cfg["head"] == "twist"):
+        raise ValueError(f"rotation must be one of {ROTATIONS}, and '6d' needs head 'pose' or 'anchored'; "
+                         f"got {cfg['rotation']!r} with head {cfg['head']!r}")
     if cfg["mode"] not in MODES:
         raise ValueError(f"mode must be 'self' (fully self-supervised), 'semi' (+ end poses) or 'supervised' "
                          f"(every frame's true pose: the capacity control), got {cfg['mode']!r}")
@@ -179,25 +187,29 @@ def motion_targets(run: Path, frames: list[dict], K: np.ndarray, steps: int, pro
     return out
 
 
-def supervised_loss(model: PoseUNet, rgb: torch.Tensor, depth: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
+def supervised_loss(model: PoseUNet, rgb: torch.Tensor, depth: torch.Tensor, mask: torch.Tensor, true: torch.Tensor,
+                    rotation_weight: float) -> torch.Tensor:
     """The supervised control's loss on a batch of pairs: :func:`.objective.pose_regression` of both frames."""
-    return pose_regression(torch.stack([se3_exp(model(network_input(rgb[:, i], depth[:, i])).xi) for i in (0, 1)], 1), true)
+    return pose_regression(torch.stack([model(model.input_of(rgb[:, i], depth[:, i], mask[:, i])).g for i in (0, 1)], 1), true,
+                           rotation_weight)
 
 
-def _ends(frames: list[dict]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The end frames of each demonstration (the semi-supervised mode's known poses): network
-    inputs, ``g_wc`` and the world twists ``log(wTo)``."""
+def _ends(frames: list[dict], model: PoseUNet, weight: float) -> KnownPoses:
+    """The end frames of each demonstration (the semi-supervised mode's known poses)."""
     idx = [(k, t) for k, f in enumerate(frames) for t in (0, len(f["rgb"]) - 1)]
-    rgb = torch.tensor(np.stack([frames[k]["rgb"][t] for k, t in idx]))
-    depth = torch.tensor(np.stack([frames[k]["depth"][t] for k, t in idx]))
+    pick = lambda key: torch.tensor(np.stack([frames[k][key][t] for k, t in idx]))  # noqa: E731
     g_wc = torch.tensor(np.stack([frames[k]["g_wc"] for k, _ in idx]), dtype=torch.float32)
     xi_w = torch.tensor(g.se3_log(np.stack([frames[k]["wTo"][t] for k, t in idx])), dtype=torch.float32)
-    return rgb, depth, g_wc, xi_w
+    return KnownPoses(model.input_of(pick("rgb"), pick("depth"), pick("mask")), g_wc, xi_w, weight)
 
 
-def build_model(cfg: Mapping) -> PoseUNet:
-    """The network of a run (its head starts at an object 1 m ahead of the camera)."""
-    return PoseUNet(tuple(cfg["input_size"]), cfg["width"], cfg["levels"], cfg["hidden"], head=cfg.get("head", "twist"))
+def build_model(cfg: Mapping, K: np.ndarray | None = None) -> PoseUNet:
+    """The network of a run (its head starts at an object 1 m ahead of the camera, or at the mask's
+    centroid); ``K`` at the input size, which the anchored head needs (a loaded run keeps its own)."""
+    anchored = cfg.get("head", "twist") == "anchored"
+    return PoseUNet(tuple(cfg["input_size"]), cfg["width"], cfg["levels"], cfg["hidden"], head=cfg.get("head", "twist"),
+                    inputs=cfg.get("inputs", "rgbd"), K=(np.eye(3) if K is None else K) if anchored else None,
+                    rotation=cfg.get("rotation", "vector"))
 
 
 def _fingerprint(demos: Demonstrations) -> dict:
@@ -218,10 +230,16 @@ def train_se3(config: Mapping) -> Path:
             if not resume:
                 raise RunError(f"{run} already holds an se3 run; pass resume=True (--resume) to continue it or choose another --out")
             same = lambda c: {k: v for k, v in c.items() if k != "epochs"}  # noqa: E731 (more epochs: the usual resume)
-            # runs from before augment_deg and lr_schedule existed trained without them
-            if same({"augment_deg": 0.0, "lr_schedule": "constant", **saved["config"]}) != same(json.loads(json.dumps(cfg))):
-                raise RunError(f"{run} was trained with another config; --resume continues a run with the same one "
-                               "(only --epochs may change)")
+            # Runs from before these keys existed trained without them.
+            old = {"augment_deg": 0.0, "lr_schedule": "constant", "inputs": "rgbd", "rotation": "vector", **saved["config"]}
+            old["weights"] = {"target_rotation": 0.1, **old.get("weights", {})}
+            # The run's own config where the caller leaves a key out (a default may have changed since); what it sets must match.
+            cfg = resolve({**old, **{k: v for k, v in config.items() if k not in RUNTIME}})
+            old = json.loads(json.dumps(resolve(old)))
+            if same(old) != same(json.loads(json.dumps(cfg))):
+                changed = sorted(k for k in same(cfg) if json.loads(json.dumps(cfg[k])) != old.get(k))
+                raise RunError(f"{run} was trained with another config ({', '.join(changed)} differ); --resume continues a run "
+                               "with the same one (only --epochs may change)")
             clear_stale_writes(run)
             if (run / "checkpoint.pt").is_file():
                 state = load_pt(run / "checkpoint.pt", "se3-checkpoint")
@@ -238,10 +256,10 @@ def _fit(cfg: dict, run: Path, demos: Demonstrations, state: dict | None, progre
     torch.manual_seed(cfg["seed"])
     frames, K = resized_frames(demos, tuple(cfg["input_size"]))
     pairs = _pairs(frames, cfg["max_gap"])
-    model = build_model(cfg)
+    model = build_model(cfg, K)
     opt = torch.optim.Adam(model.parameters(), cfg["lr"])
     weights = LossWeights(**cfg["weights"])
-    ends = _ends(frames) if cfg["mode"] == "semi" else None
+    ends = _ends(frames, model, cfg["bench_weight"]) if cfg["mode"] == "semi" else None
     targets = true_poses(frames) if cfg["mode"] == "supervised" else None
     start_epochs = cfg["epochs"] if cfg["init_epochs"] is None else cfg["init_epochs"]
     if targets is None and cfg["init"] == "motion" and start_epochs:
@@ -267,7 +285,7 @@ def _fit(cfg: dict, run: Path, demos: Demonstrations, state: dict | None, progre
             rows = pairs[order[a : a + cfg["batch_size"]]]
             rgb, depth, mask = _batch(frames, rows)
             if cfg["mode"] == "supervised":
-                loss = supervised_loss(model, rgb, depth, _pair_poses(targets, rows))
+                loss = supervised_loss(model, rgb, depth, mask, _pair_poses(targets, rows), weights.target_rotation)
                 parts = {"supervised": float(loss.detach()), "total": float(loss.detach())}
             elif targets is not None and epoch < start_epochs:
                 # The motion start: the poses regressed onto the accumulated motions while the decoder
@@ -276,13 +294,11 @@ def _fit(cfg: dict, run: Path, demos: Demonstrations, state: dict | None, progre
                 goal = _pair_poses(targets, rows)
                 if cfg["augment_deg"]:
                     rgb, depth, mask, goal = rotate_views(rgb, depth, mask, goal, K, random_rotations(rng, len(rows), cfg["augment_deg"]))
+                # No end-pose term here: the semi-supervised targets already hold those poses, and fitting the six end
+                # frames on their own beside them kept the other frames off their targets (docs/guide/demos.md).
                 loss, parts = siamese_loss(model, rgb, depth, mask, Kt, decoder_only, cfg["warp_depth"], goal)
             else:
-                loss, parts = siamese_loss(model, rgb, depth, mask, Kt, weights, cfg["warp_depth"])
-            if ends is not None:
-                bench = bench_loss(ends[2], model(network_input(ends[0], ends[1])).xi, ends[3])
-                loss = loss + cfg["bench_weight"] * bench
-                parts["bench"] = float(bench.detach())
+                loss, parts = siamese_loss(model, rgb, depth, mask, Kt, weights, cfg["warp_depth"], known=ends)
             if not torch.isfinite(loss):
                 raise RunError(f"the loss became {float(loss)} at epoch {epoch + 1}; lower lr (now {cfg['lr']}) or the weights")
             opt.zero_grad()
@@ -329,7 +345,7 @@ def predict(model: PoseUNet, frames: dict, batch: int = 32) -> np.ndarray:
     out = []
     with torch.no_grad():
         for a in range(0, len(frames["rgb"]), batch):
-            x = network_input(torch.tensor(frames["rgb"][a : a + batch]), torch.tensor(frames["depth"][a : a + batch]))
+            x = model.input_of(*(torch.tensor(frames[key][a : a + batch]) for key in ("rgb", "depth", "mask")))
             out.append(model(x).xi.double().numpy())
     return np.concatenate(out)
 
