@@ -43,20 +43,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     se3 = subparsers.add_parser("se3", help="seed 002: learn an object's 6-D pose from RGB-D demonstrations without labels")
     sub = se3.add_subparsers(dest="se3_command", required=True, metavar="{train,evaluate,export}")
-    tr = sub.add_parser("train", help="train the pose network (U-Net + twist head) on a demonstrations folder")
+    tr = sub.add_parser("train", help="train the pose network (U-Net + pose head) on a demonstrations folder")
     tr.add_argument("--demos", required=True, help="demonstrations folder (from `fusionservo demos`)")
     tr.add_argument("--mode", choices=["self", "semi", "supervised"], default="self",
                     help="self: fully self-supervised; semi: + the end poses of each demonstration; supervised: every "
                          "frame's true pose, the control that shows what the network can learn (default self)")
     tr.add_argument("--preset", choices=tuple(PRESETS), default="cpu", help="cpu: ≤ 20 min on 2 cores (default); paper: GPU-sized")
     tr.add_argument("--head", choices=["twist", "pose", "anchored"],
-                    help="twist: the last layer outputs ξ (the seed's, default); pose: it outputs t and ω, mapped to ξ; "
-                         "anchored: ω and the origin's offset from the mask's depth centroid (needs --inputs rgbdm)")
+                    help="anchored (default): the rotation and the origin's offset from the mask's depth centroid (needs "
+                         "--inputs rgbdm); pose: t and the rotation; twist: the last layer outputs ξ (the seed's)")
     tr.add_argument("--rotation", choices=["vector", "6d"],
-                    help="how the pose and anchored heads output the rotation: a rotation vector (default) or two vectors "
-                         "orthonormalized (Zhou et al. 2019: continuous over full turns)")
+                    help="how the pose and anchored heads output the rotation: two vectors orthonormalized (6d, default: "
+                         "continuous over full turns, Zhou et al. 2019) or a rotation vector")
     tr.add_argument("--inputs", choices=["rgbd", "rgbdm"],
-                    help="the network's input channels: rgbd (the seed's, default) or rgbdm, + the object's mask")
+                    help="the network's input channels: rgbdm (default), RGB-D + the object's mask, or rgbd (the seed's)")
     tr.add_argument("--warp-depth", choices=["completed", "sensor"], default="completed",
                     help="depth back-projected in the warp: the network's completed one (the seed's, default) or the sensor's")
     tr.add_argument("--max-gap", type=int, default=1,

@@ -61,7 +61,8 @@ class PoseOutput:
 
 class PoseUNet(nn.Module):
     """``levels`` poolings of ``width·2^k`` channels; input ``(B, 4, H, W)`` = RGB in [0, 1] and the
-    sensor depth in metres with missing pixels as 0, ``H`` and ``W`` divisible by ``2^levels``; the
+    sensor depth in metres with missing pixels as 0 (``(B, 5, H, W)``, + the mask, with
+    ``inputs="rgbdm"``), ``H`` and ``W`` divisible by ``2^levels``; the
     bottleneck, average-pooled to ``pool``, feeds two fully connected layers (``hidden`` units).
     ``depth_scale`` (metres) sets the completed depth's typical value at initialization, and
     ``xi_init`` the twist the head predicts before training (the table-top object a metre away).
