@@ -90,8 +90,9 @@ def test_semi_supervision_adds_the_benchmark_term_after_the_motion_start(demos, 
 
 
 def test_the_supervised_control_fits_the_true_poses(demos, tmp_path):
+    # The position-led regression this control was tuned on (a rotation weight of 1 needs more than 20 tiny epochs).
     run = train_se3({"demos": str(demos), "out": str(tmp_path / "sup"), "mode": "supervised", "epochs": 20, "lr": 3e-3,
-                     "head": "pose", **{**TINY, "pairs_per_epoch": 60}})
+                     "head": "pose", "rotation": "vector", "weights": {"target_rotation": 0.1}, **{**TINY, "pairs_per_epoch": 60}})
     lines = (run / "metrics.csv").read_text().splitlines()
     assert lines[0].split(",") == ["epoch", "total", "supervised", "time"]
     losses = [float(r.split(",")[1]) for r in lines[1:]]
