@@ -6,7 +6,8 @@ The graph is the estimator only (:meth:`~.network.PoseUNet.pose`: encoder and he
 depth in metres with missing pixels as 0 and, for a run with ``inputs="rgbdm"`` (C = 5), the
 object's mask as 0/1 (:func:`~.network.network_input`) — → ``xi`` ``(batch, 6)``, the twist
 ``(v, ω)`` of ``cTo``. A frame of another size is resized first as training did (RGB
-area-averaged, depth and mask nearest; :func:`estimator_input`) and its ``K`` scaled the same way. Before the file is moved into place onnxruntime runs it on the run's first frames and
+area-averaged, depth and mask nearest; :func:`estimator_input`) and its ``K`` scaled the same
+way. Before the file is moved into place onnxruntime runs it on the run's first frames and
 must match torch within ``learn.export.PARITY_ATOL`` (:func:`fusionservo.learn.export.export_module`).
 """
 

@@ -62,8 +62,7 @@ def siamese_loss(model: PoseUNet, rgb: torch.Tensor, depth: torch.Tensor, mask: 
     (:func:`pose_regression`, the term ``target``) beside the weighted terms; terms of weight 0
     are not computed. ``known``: the benchmark loss (eq. 11) on those frames, the term ``bench``;
     they go through the network in one batch with the pairs' first frames, so that BatchNorm
-    normalizes them with the same statistics (a batch of only the few, static end frames has
-    statistics of its own, and fitting them there pulled the pairs' poses off their targets)."""
+    normalizes them with the pairs' statistics, not with those of the few static end frames alone."""
     if warp_depth not in WARP_DEPTHS:
         raise ValueError(f"warp_depth must be one of {WARP_DEPTHS}, got {warp_depth!r}")
     if rgb.ndim != 5 or rgb.shape[1] != 2 or depth.shape != rgb.shape[:4] or mask.shape != rgb.shape[:4]:
