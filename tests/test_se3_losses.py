@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from scipy.ndimage import map_coordinates
 
 from fusionservo import geometry as g
 from fusionservo.data.demos import DemoSettings, camera_matrix, generate_demos
@@ -108,6 +109,35 @@ def test_the_anchored_head_starts_at_the_masks_depth_centroid(box_pair):
         PoseUNet((32, 64), width=4, levels=2, head="anchored", K=K.numpy())
     with pytest.raises(ValueError, match=r"input must be \(B, 5, H, W\)"):
         net(x[:, :4])
+
+
+def test_the_object_window_is_the_masks_neighbourhood_resampled(box_pair):
+    frames, K = box_pair
+    view, _ = frames[0]
+    depth = np.where(np.arange(view.depth.size).reshape(view.depth.shape) % 7 == 0, np.nan, view.depth)
+    mask = view.mask == 2
+    net = PoseUNet(mask.shape, width=4, levels=2, hidden=8, head="anchored", inputs="rgbdm", K=K.numpy(), crop=16)
+    x = network_input(torch.tensor(view.rgb)[None], torch.tensor(depth)[None], torch.tensor(mask)[None])
+    window, where = net.object_crop(x)
+    v, u = np.nonzero(mask)
+    known = mask & np.isfinite(depth)
+    cz = depth[known].mean()
+    half = np.sqrt(mask.sum())
+    h, w = mask.shape
+    np.testing.assert_allclose(where[0].numpy(), [(2 * u.mean() + 1) / w - 1, (2 * v.mean() + 1) / h - 1, cz], rtol=1e-5)
+    # Independent reference: scipy's exact bilinear interpolation at the window's pixel centres, zero outside the image.
+    grid = u.mean() + half * ((2 * np.arange(16) + 1) / 16 - 1), v.mean() + half * ((2 * np.arange(16) + 1) / 16 - 1)
+    map_x, map_y = np.meshgrid(*grid)
+    rel = np.where(np.isfinite(depth), depth - cz, 0.0)
+    planes = [view.rgb[..., c] / 255.0 for c in range(3)] + [rel, mask.astype(float)]
+    for c, plane in enumerate(planes):
+        ref = map_coordinates(plane, [map_y, map_x], order=1, mode="grid-constant", cval=0.0)
+        np.testing.assert_allclose(window[0, c].numpy(), ref, atol=5e-5)  # float32
+    assert 0.2 < window[0, 4].mean() < 0.35  # a window 2·√area wide: the object fills about a quarter of it
+    with pytest.raises(ValueError, match="crop must be 0 .* with inputs='rgbdm'"):
+        PoseUNet((32, 64), width=4, levels=2, crop=16)
+    with pytest.raises(ValueError, match="multiple of 8"):
+        PoseUNet((32, 64), width=4, levels=2, head="anchored", inputs="rgbdm", K=K.numpy(), crop=12)
 
 
 @pytest.fixture(scope="module")

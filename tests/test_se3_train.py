@@ -112,7 +112,26 @@ def test_bad_configs_are_refused(demos, tmp_path):
         train_se3({"demos": str(demos), "out": str(tmp_path / "x"), "inputs": "rgb"})
     with pytest.raises(ValueError, match="'6d' needs head 'pose' or 'anchored'"):
         train_se3({"demos": str(demos), "out": str(tmp_path / "x"), "head": "twist", "rotation": "6d"})
+    with pytest.raises(ValueError, match="crop .* must be 0 or a multiple of 8 with inputs 'rgbdm'"):
+        train_se3({"demos": str(demos), "out": str(tmp_path / "x"), "head": "pose", "inputs": "rgbd", "crop": 16})
     assert not (tmp_path / "x").exists()
+
+
+def test_motion_sampling_draws_pairs_in_proportion_to_their_turn_and_slide():
+    from scipy.spatial.transform import Rotation
+
+    from fusionservo.se3.train import motion_weights, resolve
+
+    poses = np.tile(np.eye(4), (4, 1, 1))
+    poses[:, :3, :3] = Rotation.from_euler("z", np.array([0.0, 0.0, 0.3, 0.4])[:, None]).as_matrix()
+    poses[3, :3, 3] = [0.03, 0.0, 0.04]  # the last pair also slides 5 cm: half a radian's worth at 0.1 m per radian
+    rows = np.array([(0, 0, 1), (0, 1, 2), (0, 2, 3)])
+    w = np.array([0.0, 0.3, 0.1 + 0.5]) + 0.02  # rest, a 0.3 rad turn, a 0.1 rad turn and a slide, each + the floor
+    np.testing.assert_allclose(motion_weights([poses], rows), w / w.sum(), rtol=1e-9)
+    with pytest.raises(ValueError, match="pair_sampling 'motion' .* needs init 'motion'"):
+        resolve({"demos": "d", "out": "o", "pair_sampling": "motion", "init": "none"})
+    with pytest.raises(ValueError, match="pair_sampling must be one of"):
+        resolve({"demos": "d", "out": "o", "pair_sampling": "speed"})
 
 
 def test_the_rotation_follows_the_head_unless_set():
@@ -165,7 +184,8 @@ def test_pairs_up_to_max_gap_skip_frames_without_the_object():
         resolve({"demos": "d", "out": "o", "max_gap": 0})
 
 
-@pytest.mark.parametrize("net", [{"head": "twist", "inputs": "rgbd"}, {}], ids=["seed-twist-rgbd", "default-anchored-6d-rgbdm"])
+@pytest.mark.parametrize("net", [{"head": "twist", "inputs": "rgbd"}, {}, {"crop": 16}],
+                         ids=["seed-twist-rgbd", "default-anchored-6d-rgbdm", "object-window"])
 def test_the_exported_estimator_gives_the_networks_poses_without_torch(demos, tmp_path, net):
     import onnxruntime as ort
 
@@ -178,13 +198,14 @@ def test_the_exported_estimator_gives_the_networks_poses_without_torch(demos, tm
     assert main(["se3", "export", "--run", str(run)]) == 0
     side = json.loads((run / "export" / "pose.onnx.json").read_text())
     assert side["kind"] == "fusionservo-se3-estimator" and side["parity"]["max_abs_diff"] < 1e-4
-    assert side["input"]["shape"][1] == (4 if net else 5) and side["mask_input"] == (not net)
+    rgbdm = net.get("inputs", "rgbdm") == "rgbdm"
+    assert side["input"]["shape"][1] == (5 if rgbdm else 4) and side["mask_input"] == rgbdm
     session = ort.InferenceSession(str(run / "export" / "pose.onnx"), providers=["CPUExecutionProvider"])
     d = load_demos(demos)
     frames, _ = resized_frames(d, tuple(side["input_size"]))
     expected = predict(load_se3_run(run)[1], frames[1])[:5]
     moving = next(o["id"] for o in d.meta["objects"] if o["moving"])
-    mask = lambda t: None if net else np.asarray(d.demos[1].mask[t]) == moving  # noqa: E731
+    mask = lambda t: np.asarray(d.demos[1].mask[t]) == moving if rgbdm else None  # noqa: E731
     got = np.concatenate([session.run(None, {"input": estimator_input(d.demos[1].left[t], d.demos[1].depth[t], side["input_size"],
                                                                        mask(t))})[0] for t in range(5)])
     np.testing.assert_allclose(got, expected, atol=1e-4)

@@ -12,7 +12,8 @@ def _train(args: argparse.Namespace) -> int:
     config = {"demos": args.demos, "out": args.out, "mode": args.mode, "preset": args.preset, "seed": args.seed,
               "warp_depth": args.warp_depth,
               "max_gap": args.max_gap, "init": args.init, "resume": args.resume, "progress": not args.quiet}
-    for key in ("epochs", "lr", "batch_size", "init_epochs", "init_steps", "augment_deg", "lr_schedule", "head", "inputs", "rotation"):
+    for key in ("epochs", "lr", "batch_size", "init_epochs", "init_steps", "augment_deg", "lr_schedule", "head", "inputs", "rotation", "crop",
+                "pair_sampling"):
         if getattr(args, key) is not None:
             config[key] = getattr(args, key)
     run = train_se3(config)
@@ -57,6 +58,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                          "continuous over full turns, Zhou et al. 2019) or a rotation vector")
     tr.add_argument("--inputs", choices=["rgbd", "rgbdm"],
                     help="the network's input channels: rgbdm (default), RGB-D + the object's mask, or rgbd (the seed's)")
+    tr.add_argument("--crop", type=int,
+                    help="side in pixels of an object window centred on the mask, with its own encoder beside the "
+                         "U-Net's bottleneck (a multiple of 8; 0: none)")
+    tr.add_argument("--pair-sampling", choices=["uniform", "motion"],
+                    help="uniform: every pair of frames as likely (the seed's, default); motion: pairs drawn in proportion "
+                         "to the object's motion between them in the motion start's targets (rests are drawn less)")
     tr.add_argument("--warp-depth", choices=["completed", "sensor"], default="completed",
                     help="depth back-projected in the warp: the network's completed one (the seed's, default) or the sensor's")
     tr.add_argument("--max-gap", type=int, default=1,

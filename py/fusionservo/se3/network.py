@@ -77,11 +77,17 @@ class PoseUNet(nn.Module):
     origin sits against its visible surface. ``inputs="rgbdm"`` adds the mask as a fifth channel.
     ``rotation="6d"`` (``pose`` and ``anchored`` heads) outputs the rotation as two vectors
     orthonormalized (:func:`~.lie.rotation_6d`) instead of ``ω``: no 3-D rotation output can
-    follow a full turn continuously, and the flipping box turns through 2π twice."""
+    follow a full turn continuously, and the flipping box turns through 2π twice.
+    ``crop > 0`` (needs ``inputs="rgbdm"``) adds an object view: a ``crop×crop`` window of the
+    input centred on the mask (:meth:`object_crop`), through its own three-level encoder, whose
+    features join the bottleneck's before the fully connected layers. At the ``cpu`` preset's
+    64×144 the box covers ≈ 300 pixels, about one cell of the bottleneck's grid: the head then
+    had to read the rotation from wherever that cell lies; the window shows it centred and at
+    one scale."""
 
     def __init__(self, size: tuple[int, int], width: int = 16, levels: int = 4, hidden: int = 256,
                  depth_scale: float = 1.0, xi_init=(0.0, 0.0, 1.0, 0.0, 0.0, 0.0), pool: tuple[int, int] = (3, 6),
-                 head: str = "twist", inputs: str = "rgbd", K=None, rotation: str = "vector"):
+                 head: str = "twist", inputs: str = "rgbd", K=None, rotation: str = "vector", crop: int = 0):
         super().__init__()
         h, w = size
         if h % 2**levels or w % 2**levels:
@@ -95,7 +101,10 @@ class PoseUNet(nn.Module):
                              f"with head {head!r}")
         if head == "anchored" and (inputs != "rgbdm" or K is None):
             raise ValueError("head='anchored' needs the mask in the input (inputs='rgbdm') and the intrinsics K at the input size")
-        self.head_kind, self.inputs, self.rotation = head, inputs, rotation
+        if isinstance(crop, bool) or not isinstance(crop, int) or crop < 0 or crop % 8 or (crop and inputs != "rgbdm"):
+            raise ValueError(f"crop must be 0 (none) or a multiple of 8 pixels with inputs='rgbdm' (it is centred on the mask), "
+                             f"got {crop!r} with inputs {inputs!r}")
+        self.head_kind, self.inputs, self.rotation, self.crop = head, inputs, rotation, crop
         self.channels = 4 + (inputs == "rgbdm")
         if head == "anchored":
             # Each pixel's ray K⁻¹·(u, v, 1): a buffer, so a loaded network keeps the K it was trained with.
@@ -108,8 +117,12 @@ class PoseUNet(nn.Module):
         self.up = nn.ModuleList([nn.ConvTranspose2d(chans[k + 1], chans[k], 2, stride=2) for k in reversed(range(levels))])
         self.merge = nn.ModuleList([_block(2 * chans[k], chans[k]) for k in reversed(range(levels))])
         self.out = nn.Conv2d(chans[0], 4, 1)
+        if crop:
+            # Three levels to a (crop/8)² grid of 4·width channels; + the window's centre and depth (3 numbers).
+            self.crop_net = nn.ModuleList([_block(5, width), _block(width, 2 * width), _block(2 * width, 4 * width)])
+        view = (4 * width * (crop // 8) ** 2 + 3) if crop else 0
         # Pooled to a fixed grid first, so the fully connected layers' size does not grow with the image.
-        self.head = nn.Sequential(GridPool(pool), nn.Flatten(), nn.Linear(chans[-1] * pool[0] * pool[1], hidden),
+        self.head = nn.Sequential(GridPool(pool), nn.Flatten(), nn.Linear(chans[-1] * pool[0] * pool[1] + view, hidden),
                                   nn.ReLU(inplace=True), nn.Linear(hidden, 9 if rotation == "6d" else 6))
         nn.init.zeros_(self.head[-1].weight)
         # ω = 0 (or the identity's two columns) at the start: every head's outputs are then the same numbers.
@@ -127,6 +140,36 @@ class PoseUNet(nn.Module):
         on = x[:, 4] * (x[:, 3] > 0)
         return torch.einsum("bhw,chw->bc", on * x[:, 3], self.rays) / on.sum((1, 2)).clamp(min=1.0)[:, None]
 
+    def object_crop(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(B, 5, crop, crop)`` the window of ``x`` about the mask's pixel centroid, ``2·√(mask pixels)``
+        wide (bilinear; the box's extent at any distance), its depth relative to the mask's mean depth
+        (0 where unknown), and ``(B, 3)`` the window's centre in normalized image coordinates and that mean depth."""
+        h, w = x.shape[-2:]
+        m = x[:, 4]
+        valid = (x[:, 3] > 0).to(x.dtype)
+        n = m.sum((1, 2)).clamp(min=1.0)
+        u = torch.arange(w, dtype=x.dtype)
+        v = torch.arange(h, dtype=x.dtype)
+        cu, cv = (m.sum(1) * u).sum(1) / n, (m.sum(2) * v).sum(1) / n
+        cz = (m * valid * x[:, 3]).sum((1, 2)) / (m * valid).sum((1, 2)).clamp(min=1.0)
+        half = n.sqrt().clamp(min=2.0)
+        base = (2 * torch.arange(self.crop, dtype=x.dtype) + 1) / self.crop - 1  # the window's pixel centres in [-1, 1]
+        # grid_sample's normalized coordinates (align_corners=False): pixel p ↦ (2p + 1)/size − 1.
+        gx = ((2 * (cu[:, None] + half[:, None] * base) + 1) / w - 1)[:, None, :].expand(-1, self.crop, -1)
+        gy = ((2 * (cv[:, None] + half[:, None] * base) + 1) / h - 1)[:, :, None].expand(-1, -1, self.crop)
+        rel = (x[:, 3] - cz[:, None, None]) * valid
+        image = torch.cat([x[:, :3], rel[:, None], m[:, None]], 1)
+        window = nn.functional.grid_sample(image, torch.stack([gx, gy], -1), mode="bilinear", padding_mode="zeros",
+                                           align_corners=False)
+        return window, torch.stack([(2 * cu + 1) / w - 1, (2 * cv + 1) / h - 1, cz], 1)
+
+    def _view(self, x: torch.Tensor) -> torch.Tensor:
+        window, where = self.object_crop(x)
+        y = window
+        for k, block in enumerate(self.crop_net):
+            y = block(y if k == 0 else nn.functional.max_pool2d(y, 2))
+        return torch.cat([nn.functional.max_pool2d(y, 2).flatten(1), where], 1)
+
     def _encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
         if x.ndim != 4 or x.shape[1] != self.channels:
             raise ValueError(f"input must be (B, {self.channels}, H, W) ({self.inputs}), got shape {tuple(x.shape)}")
@@ -135,7 +178,8 @@ class PoseUNet(nn.Module):
         for k, block in enumerate(self.down):
             y = block(y if k == 0 else nn.functional.max_pool2d(y, 2))
             skips.append(y)
-        out = self.head(y)
+        features = self.head[:2](y)
+        out = self.head[2:](torch.cat([features, self._view(x)], 1) if self.crop else features)
         if self.head_kind == "twist":
             return out, se3_exp(out), skips
         t = out[:, :3] + (self.centroid(x) if self.head_kind == "anchored" else 0)

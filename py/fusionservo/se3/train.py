@@ -57,11 +57,16 @@ FORMAT_VERSION = 1
 META = "se3.json"
 MODES = ("self", "semi", "supervised")
 INITS = ("motion", "none")
+#: ``uniform``: every pair as likely (the seed's); ``motion``: pairs drawn, with replacement, in proportion to the object's
+#: motion between their frames in the motion start's targets (:func:`motion_weights`): a flip that lasts a few frames
+#: then weighs as much as a long rest, whose frames all look alike.
+PAIR_SAMPLING = ("uniform", "motion")
 #: ``constant``: Adam at ``lr`` throughout; ``cosine``: ``lr`` decayed to 0 over the epochs (half a cosine).
 LR_SCHEDULES = ("constant", "cosine")
 DEFAULTS = {"demos": None, "out": None, "mode": "self", "preset": "cpu", "seed": 0, "bench_weight": 10.0, "head": "anchored",
             "warp_depth": "completed", "max_gap": 1, "init": "motion", "init_epochs": None, "init_steps": 300, "augment_deg": 0.0,
-            "lr_schedule": "constant", "inputs": "rgbdm", "rotation": None,
+            "lr_schedule": "constant", "inputs": "rgbdm", "rotation": None, "crop": 0,
+            "pair_sampling": "uniform",
             "weights": asdict(LossWeights()), **PRESETS["cpu"]}
 RUNTIME = ("resume", "progress")
 
@@ -84,6 +89,14 @@ def resolve(config: Mapping) -> dict:
         raise ValueError(f"inputs must be one of {INPUTS}, got {cfg['inputs']!r}")
     if cfg["head"] == "anchored" and cfg["inputs"] != "rgbdm":
         raise ValueError("head 'anchored' needs the mask among the inputs: set inputs 'rgbdm'")
+    if isinstance(cfg["crop"], bool) or not isinstance(cfg["crop"], int) or cfg["crop"] < 0 or cfg["crop"] % 8 \
+            or (cfg["crop"] and cfg["inputs"] != "rgbdm"):
+        raise ValueError(f"crop (the object window's side, pixels) must be 0 or a multiple of 8 with inputs 'rgbdm', "
+                         f"got {cfg['crop']!r} with inputs {cfg['inputs']!r}")
+    if cfg["pair_sampling"] not in PAIR_SAMPLING:
+        raise ValueError(f"pair_sampling must be one of {PAIR_SAMPLING}, got {cfg['pair_sampling']!r}")
+    if cfg["pair_sampling"] == "motion" and (cfg["init"] == "none" or cfg["init_epochs"] == 0) and cfg["mode"] != "supervised":
+        raise ValueError("pair_sampling 'motion' weighs pairs by the motion start's targets: it needs init 'motion'")
     if cfg["rotation"] is None:  # the head's own: the twist head has no rotation output of its own
         cfg["rotation"] = "vector" if cfg["head"] == "twist" else "6d"
     if cfg["rotation"] not in ROTATIONS or (cfg["rotation"] == "6d" and cfg["head"] == "twist"):
@@ -165,6 +178,17 @@ def _pair_poses(poses: list[np.ndarray], rows: np.ndarray) -> torch.Tensor:
     return torch.tensor(np.stack([poses[k][[t, t1]] for k, t, t1 in rows]), dtype=torch.float32)
 
 
+def motion_weights(poses: list[np.ndarray], rows: np.ndarray, metres_per_radian: float = 0.1, floor: float = 0.02) -> np.ndarray:
+    """``pair_sampling="motion"``'s draw probability of each pair ``(demo, t, t')``: the rotation angle
+    between its two frames' poses ``cTo`` plus its translation over ``metres_per_radian`` (a box's size:
+    a turn and a slide weigh alike) plus ``floor``, so resting pairs are drawn still, less often."""
+    a = np.stack([poses[k][t] for k, t, _ in rows])
+    b = np.stack([poses[k][t1] for k, _, t1 in rows])
+    angle = np.linalg.norm(g.so3_log(np.swapaxes(a[:, :3, :3], 1, 2) @ b[:, :3, :3]), axis=1)
+    w = angle + np.linalg.norm(b[:, :3, 3] - a[:, :3, 3], axis=1) / metres_per_radian + floor
+    return w / w.sum()
+
+
 def motion_targets(run: Path, frames: list[dict], K: np.ndarray, steps: int, progress: bool, ends: bool = False) -> list[np.ndarray]:
     """``init="motion"``'s targets: every demonstration's poses from its accumulated pair motions
     (:func:`.relative_motion.motion_poses`, ``steps`` Adam steps per consecutive pair), computed
@@ -209,7 +233,7 @@ def build_model(cfg: Mapping, K: np.ndarray | None = None) -> PoseUNet:
     anchored = cfg.get("head", "twist") == "anchored"
     return PoseUNet(tuple(cfg["input_size"]), cfg["width"], cfg["levels"], cfg["hidden"], head=cfg.get("head", "twist"),
                     inputs=cfg.get("inputs", "rgbd"), K=(np.eye(3) if K is None else K) if anchored else None,
-                    rotation=cfg.get("rotation", "vector"))
+                    rotation=cfg.get("rotation", "vector"), crop=cfg.get("crop", 0))
 
 
 def _fingerprint(demos: Demonstrations) -> dict:
@@ -231,7 +255,9 @@ def train_se3(config: Mapping) -> Path:
                 raise RunError(f"{run} already holds an se3 run; pass resume=True (--resume) to continue it or choose another --out")
             same = lambda c: {k: v for k, v in c.items() if k != "epochs"}  # noqa: E731 (more epochs: the usual resume)
             # Runs from before these keys existed trained without them.
-            old = {"augment_deg": 0.0, "lr_schedule": "constant", "inputs": "rgbd", "rotation": "vector", **saved["config"]}
+            old = {"augment_deg": 0.0, "lr_schedule": "constant", "inputs": "rgbd", "rotation": "vector", "crop": 0,
+                   "pair_sampling": "uniform",
+                   **saved["config"]}
             old["weights"] = {"target_rotation": 0.1, **old.get("weights", {})}
             # The run's own config where the caller leaves a key out (a default may have changed since); what it sets must match.
             cfg = resolve({**old, **{k: v for k, v in config.items() if k not in RUNTIME}})
@@ -264,6 +290,7 @@ def _fit(cfg: dict, run: Path, demos: Demonstrations, state: dict | None, progre
     start_epochs = cfg["epochs"] if cfg["init_epochs"] is None else cfg["init_epochs"]
     if targets is None and cfg["init"] == "motion" and start_epochs:
         targets = motion_targets(run, frames, K, cfg["init_steps"], progress, ends=cfg["mode"] == "semi")
+    draw = motion_weights(targets, pairs) if cfg["pair_sampling"] == "motion" else None
     history, start = [], 0
     if state is not None:
         model.load_state_dict(state["model"])
@@ -277,7 +304,8 @@ def _fit(cfg: dict, run: Path, demos: Demonstrations, state: dict | None, progre
             for group in opt.param_groups:
                 group["lr"] = cfg["lr"] * 0.5 * (1 + math.cos(math.pi * epoch / cfg["epochs"]))
         rng = np.random.default_rng([cfg["seed"], epoch])
-        order = rng.permutation(len(pairs))[: cfg["pairs_per_epoch"] or len(pairs)]
+        count = cfg["pairs_per_epoch"] or len(pairs)
+        order = rng.permutation(len(pairs))[:count] if draw is None else rng.choice(len(pairs), size=count, p=draw)
         model.train()
         sums: dict[str, float] = {}
         steps = range(0, len(order), cfg["batch_size"])
