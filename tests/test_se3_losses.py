@@ -364,8 +364,8 @@ def test_the_pose_regression_weighs_a_rotation_error_by_its_chord():
     turned = se3_exp(torch.tensor([[0.0, 0.0, 0.0, 0.0, theta, 0.0]] * 3, dtype=torch.float64))
     moved = target.clone()
     moved[:, :3, 3] = torch.tensor([0.03, 0.0, -0.04], dtype=torch.float64)
-    assert float(pose_regression(turned, target, w)) == pytest.approx(w * 8 * np.sin(theta / 2) ** 2, rel=1e-12)
-    assert float(pose_regression(moved, target, w)) == pytest.approx(0.05**2, rel=1e-12)
+    assert float(pose_regression(turned, target, w, 30.0)) == pytest.approx(w * 8 * np.sin(theta / 2) ** 2, rel=1e-12)
+    assert float(pose_regression(moved, target, w, 30.0)) == pytest.approx(30 * 0.05**2, rel=1e-12)
 
 
 def test_the_benchmark_loss_is_zero_for_the_true_camera_frame_pose():

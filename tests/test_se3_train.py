@@ -92,7 +92,8 @@ def test_semi_supervision_adds_the_benchmark_term_after_the_motion_start(demos, 
 def test_the_supervised_control_fits_the_true_poses(demos, tmp_path):
     # The position-led regression this control was tuned on (a rotation weight of 1 needs more than 20 tiny epochs).
     run = train_se3({"demos": str(demos), "out": str(tmp_path / "sup"), "mode": "supervised", "epochs": 20, "lr": 3e-3,
-                     "head": "pose", "rotation": "vector", "weights": {"target_rotation": 0.1}, **{**TINY, "pairs_per_epoch": 60}})
+                     "head": "pose", "rotation": "vector", "crop": 0, "pair_sampling": "uniform", "lr_schedule": "constant",
+                     "weights": {"target_rotation": 0.1, "target_translation": 1.0}, **{**TINY, "pairs_per_epoch": 60}})
     lines = (run / "metrics.csv").read_text().splitlines()
     assert lines[0].split(",") == ["epoch", "total", "supervised", "time"]
     losses = [float(r.split(",")[1]) for r in lines[1:]]
@@ -141,15 +142,19 @@ def test_the_rotation_follows_the_head_unless_set():
     assert (resolve(base)["head"], resolve(base)["inputs"], resolve(base)["rotation"]) == ("anchored", "rgbdm", "6d")
     assert resolve({**base, "head": "twist"})["rotation"] == "vector"
     assert resolve({**base, "head": "pose", "rotation": "vector"})["rotation"] == "vector"
+    assert (resolve(base)["crop"], resolve(base)["pair_sampling"]) == (32, "motion")
+    assert (resolve({**base, "head": "twist", "inputs": "rgbd"})["crop"], resolve({**base, "init": "none"})["pair_sampling"]) \
+        == (0, "uniform")  # no mask to centre a window on; no motion start to weigh pairs by
 
 
 def test_a_run_from_before_a_default_changed_resumes_with_its_own_config(demos, tmp_path):
     cfg = {"demos": str(demos), **TINY, "head": "twist", "inputs": "rgbd"}
     run = train_se3({**cfg, "out": str(tmp_path / "old"), "epochs": 1})
     meta = json.loads((run / "se3.json").read_text())
-    for key in ("inputs", "rotation"):  # as a run written before these keys existed
+    for key in ("inputs", "rotation", "crop", "pair_sampling", "lr_schedule"):  # as a run written before these keys existed
         del meta["config"][key]
-    del meta["config"]["weights"]["target_rotation"]
+    for key in ("target_rotation", "target_translation"):
+        del meta["config"]["weights"][key]
     (run / "se3.json").write_text(json.dumps(meta))
     plain = {k: v for k, v in cfg.items() if k not in ("head", "inputs")}
     train_se3({**plain, "head": "twist", "out": str(run), "epochs": 2, "resume": True})  # inputs and rotation: the run's own

@@ -60,10 +60,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="the network's input channels: rgbdm (default), RGB-D + the object's mask, or rgbd (the seed's)")
     tr.add_argument("--crop", type=int,
                     help="side in pixels of an object window centred on the mask, with its own encoder beside the "
-                         "U-Net's bottleneck (a multiple of 8; 0: none)")
+                         "U-Net's bottleneck (a multiple of 8; default 32 with --inputs rgbdm, 0: none)")
     tr.add_argument("--pair-sampling", choices=["uniform", "motion"],
-                    help="uniform: every pair of frames as likely (the seed's, default); motion: pairs drawn in proportion "
-                         "to the object's motion between them in the motion start's targets (rests are drawn less)")
+                    help="motion (default with the motion start): pairs drawn in proportion to the object's motion between "
+                         "them in the start's targets, so rests are drawn less; uniform: every pair as likely (the seed's)")
     tr.add_argument("--warp-depth", choices=["completed", "sensor"], default="completed",
                     help="depth back-projected in the warp: the network's completed one (the seed's, default) or the sensor's")
     tr.add_argument("--max-gap", type=int, default=1,
@@ -76,8 +76,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     tr.add_argument("--augment-deg", type=float,
                     help="during the motion start, turn each pair's camera at random by up to this many degrees, its targets "
                          "with it (default 0: no augmentation)")
-    tr.add_argument("--lr-schedule", choices=["constant", "cosine"], help="Adam's rate: constant (default) or decayed to 0 by a "
-                                                                          "half cosine over the epochs")
+    tr.add_argument("--lr-schedule", choices=["constant", "cosine"], help="Adam's rate: decayed to 0 by a half cosine over the "
+                                                                          "epochs (default) or constant")
     tr.add_argument("--epochs", type=int, help="epochs (default: the preset's)")
     tr.add_argument("--lr", type=float, help="Adam learning rate (default: the preset's)")
     tr.add_argument("--batch-size", type=int, help="pairs per step (default: the preset's)")

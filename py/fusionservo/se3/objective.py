@@ -19,8 +19,9 @@ WARP_DEPTHS = ("completed", "sensor")
 
 @dataclass(frozen=True)
 class LossWeights:
-    """Weights of the terms and the volume box's margin (metres); ``target_rotation``: the pose
-    regression's weight of the rotation (:func:`pose_regression`)."""
+    """Weights of the terms and the volume box's margin (metres); ``target_rotation`` and
+    ``target_translation``: the pose regression's weights of the rotation and the translation
+    (:func:`pose_regression`)."""
 
     photo: float = 1.0
     consis: float = 10.0
@@ -29,13 +30,14 @@ class LossWeights:
     depth: float = 10.0
     margin: float = 0.02
     target_rotation: float = 1.0
+    target_translation: float = 30.0
 
 
-def pose_regression(g: torch.Tensor, target: torch.Tensor, rotation_weight: float) -> torch.Tensor:
-    """``‖t̂ − t‖² + w·‖R̂ − R‖²_F`` per pose ``(..., 4, 4)`` (metres², ``w = rotation_weight``; a
-    rotation error θ costs ``w·8·sin²(θ/2) ≈ 2w·θ²``), averaged: the supervised control's loss and
-    the motion start's (against the accumulated pair motions)."""
-    return (((g[..., :3, 3] - target[..., :3, 3]) ** 2).sum(-1)
+def pose_regression(g: torch.Tensor, target: torch.Tensor, rotation_weight: float, translation_weight: float) -> torch.Tensor:
+    """``u·‖t̂ − t‖² + w·‖R̂ − R‖²_F`` per pose ``(..., 4, 4)`` (metres², ``u = translation_weight``,
+    ``w = rotation_weight``; a rotation error θ costs ``w·8·sin²(θ/2) ≈ 2w·θ²``), averaged: the
+    supervised control's loss and the motion start's (against the accumulated pair motions)."""
+    return (translation_weight * ((g[..., :3, 3] - target[..., :3, 3]) ** 2).sum(-1)
             + rotation_weight * ((g[..., :3, :3] - target[..., :3, :3]) ** 2).sum((-1, -2))).mean()
 
 
@@ -88,7 +90,7 @@ def siamese_loss(model: PoseUNet, rgb: torch.Tensor, depth: torch.Tensor, mask: 
              + weights.depth * dep)
     parts = {"photo": photo, "consis": consis, "volume": vol, "auto": auto, "depth": dep}
     if targets is not None:
-        parts["target"] = pose_regression(torch.stack(poses, 1), targets, weights.target_rotation)
+        parts["target"] = pose_regression(torch.stack(poses, 1), targets, weights.target_rotation, weights.target_translation)
         total = total + parts["target"]
     if known is not None:
         parts["bench"] = bench_loss(known.g_wc, both.g[b:], known.xi_w)

@@ -5,10 +5,9 @@ Every consecutive pair ``(t, t+1)`` of every demonstration is a training sample 
 adds the pairs ``(t, t+2) … (t, t+k)``: larger motions between the two frames; the seed trains
 and tests on the same frames: self-supervision needs no held-out labels). The frames are resized
 to the preset's input size (area for RGB, nearest for depth and mask, ``K`` scaled about the
-pixel corner). ``mode="supervised"`` is the control that needs labels: the squared error of each
-frame's predicted translation against the true ``cTo``'s plus ``weights.target_rotation`` (default
-1) × that of its rotation matrix,
-nothing else (what the network can learn when the signal is not the question).
+pixel corner). ``mode="supervised"`` is the control that needs labels: ``weights.target_translation``
+× the squared error of each frame's predicted translation against the true ``cTo``'s plus
+``weights.target_rotation`` × that of its rotation matrix, nothing else (what the network can learn when the signal is not the question).
 ``init="motion"`` (the default) trains the first ``init_epochs`` epochs (default: all of them)
 with that same regression against poses that need no labels — each demonstration's pair motions
 solved on the seed's own losses and accumulated (:mod:`.relative_motion`, kept in
@@ -17,7 +16,9 @@ pair seen by a camera turned at random by up to that many degrees, its targets t
 :mod:`.augment`); the mode's objective
 takes over for the epochs after. From one constant pose the seed's objective grows no rotation
 (``scripts/se3_free_poses.py``), and after a motion start it undoes the rotation the network had
-learned (docs/guide/demos.md): hence the default.
+learned (docs/guide/demos.md): hence the default. The start draws its pairs by motion
+(``pair_sampling="motion"``, :func:`motion_weights`) and Adam's rate decays by a half cosine
+(``lr_schedule="cosine"``): both let the network fit the few frames of each flip, not only the rests.
 ``mode="self"`` uses the losses of :mod:`.objective` only; ``mode="semi"`` takes the world
 poses of the two end frames of each demonstration as known (seed 002 §IV.B): its motion start
 holds them in the pose graph (:func:`.relative_motion.motion_poses` ``ends``), and the mode's
@@ -65,8 +66,7 @@ PAIR_SAMPLING = ("uniform", "motion")
 LR_SCHEDULES = ("constant", "cosine")
 DEFAULTS = {"demos": None, "out": None, "mode": "self", "preset": "cpu", "seed": 0, "bench_weight": 10.0, "head": "anchored",
             "warp_depth": "completed", "max_gap": 1, "init": "motion", "init_epochs": None, "init_steps": 300, "augment_deg": 0.0,
-            "lr_schedule": "constant", "inputs": "rgbdm", "rotation": None, "crop": 0,
-            "pair_sampling": "uniform",
+            "lr_schedule": "cosine", "inputs": "rgbdm", "rotation": None, "crop": None, "pair_sampling": None,
             "weights": asdict(LossWeights()), **PRESETS["cpu"]}
 RUNTIME = ("resume", "progress")
 
@@ -89,13 +89,18 @@ def resolve(config: Mapping) -> dict:
         raise ValueError(f"inputs must be one of {INPUTS}, got {cfg['inputs']!r}")
     if cfg["head"] == "anchored" and cfg["inputs"] != "rgbdm":
         raise ValueError("head 'anchored' needs the mask among the inputs: set inputs 'rgbdm'")
+    if cfg["crop"] is None:  # the object window wherever there is a mask to centre it on
+        cfg["crop"] = 32 if cfg["inputs"] == "rgbdm" else 0
+    start_weighed = cfg["mode"] == "supervised" or (cfg["init"] == "motion" and cfg["init_epochs"] != 0)
+    if cfg["pair_sampling"] is None:  # by motion wherever there are poses to measure it on
+        cfg["pair_sampling"] = "motion" if start_weighed else "uniform"
     if isinstance(cfg["crop"], bool) or not isinstance(cfg["crop"], int) or cfg["crop"] < 0 or cfg["crop"] % 8 \
             or (cfg["crop"] and cfg["inputs"] != "rgbdm"):
         raise ValueError(f"crop (the object window's side, pixels) must be 0 or a multiple of 8 with inputs 'rgbdm', "
                          f"got {cfg['crop']!r} with inputs {cfg['inputs']!r}")
     if cfg["pair_sampling"] not in PAIR_SAMPLING:
         raise ValueError(f"pair_sampling must be one of {PAIR_SAMPLING}, got {cfg['pair_sampling']!r}")
-    if cfg["pair_sampling"] == "motion" and (cfg["init"] == "none" or cfg["init_epochs"] == 0) and cfg["mode"] != "supervised":
+    if cfg["pair_sampling"] == "motion" and not start_weighed:
         raise ValueError("pair_sampling 'motion' weighs pairs by the motion start's targets: it needs init 'motion'")
     if cfg["rotation"] is None:  # the head's own: the twist head has no rotation output of its own
         cfg["rotation"] = "vector" if cfg["head"] == "twist" else "6d"
@@ -212,10 +217,10 @@ def motion_targets(run: Path, frames: list[dict], K: np.ndarray, steps: int, pro
 
 
 def supervised_loss(model: PoseUNet, rgb: torch.Tensor, depth: torch.Tensor, mask: torch.Tensor, true: torch.Tensor,
-                    rotation_weight: float) -> torch.Tensor:
+                    weights: LossWeights) -> torch.Tensor:
     """The supervised control's loss on a batch of pairs: :func:`.objective.pose_regression` of both frames."""
     return pose_regression(torch.stack([model(model.input_of(rgb[:, i], depth[:, i], mask[:, i])).g for i in (0, 1)], 1), true,
-                           rotation_weight)
+                           weights.target_rotation, weights.target_translation)
 
 
 def _ends(frames: list[dict], model: PoseUNet, weight: float) -> KnownPoses:
@@ -256,9 +261,8 @@ def train_se3(config: Mapping) -> Path:
             same = lambda c: {k: v for k, v in c.items() if k != "epochs"}  # noqa: E731 (more epochs: the usual resume)
             # Runs from before these keys existed trained without them.
             old = {"augment_deg": 0.0, "lr_schedule": "constant", "inputs": "rgbd", "rotation": "vector", "crop": 0,
-                   "pair_sampling": "uniform",
-                   **saved["config"]}
-            old["weights"] = {"target_rotation": 0.1, **old.get("weights", {})}
+                   "pair_sampling": "uniform", **saved["config"]}
+            old["weights"] = {"target_rotation": 0.1, "target_translation": 1.0, **old.get("weights", {})}
             # The run's own config where the caller leaves a key out (a default may have changed since); what it sets must match.
             cfg = resolve({**old, **{k: v for k, v in config.items() if k not in RUNTIME}})
             old = json.loads(json.dumps(resolve(old)))
@@ -313,7 +317,7 @@ def _fit(cfg: dict, run: Path, demos: Demonstrations, state: dict | None, progre
             rows = pairs[order[a : a + cfg["batch_size"]]]
             rgb, depth, mask = _batch(frames, rows)
             if cfg["mode"] == "supervised":
-                loss = supervised_loss(model, rgb, depth, mask, _pair_poses(targets, rows), weights.target_rotation)
+                loss = supervised_loss(model, rgb, depth, mask, _pair_poses(targets, rows), weights)
                 parts = {"supervised": float(loss.detach()), "total": float(loss.detach())}
             elif targets is not None and epoch < start_epochs:
                 # The motion start: the poses regressed onto the accumulated motions while the decoder
