@@ -91,17 +91,19 @@ def resolve(config: Mapping) -> dict:
         raise ValueError("head 'anchored' needs the mask among the inputs: set inputs 'rgbdm'")
     if cfg["crop"] is None:  # the object window wherever there is a mask to centre it on
         cfg["crop"] = 32 if cfg["inputs"] == "rgbdm" else 0
-    start_weighed = cfg["mode"] == "supervised" or (cfg["init"] == "motion" and cfg["init_epochs"] != 0)
+    # Poses to weigh pairs by: the true ones (supervised) or the motion start's targets.
+    has_poses = cfg["mode"] == "supervised" or (cfg["init"] == "motion" and cfg["init_epochs"] != 0)
     if cfg["pair_sampling"] is None:  # by motion wherever there are poses to measure it on
-        cfg["pair_sampling"] = "motion" if start_weighed else "uniform"
+        cfg["pair_sampling"] = "motion" if has_poses else "uniform"
     if isinstance(cfg["crop"], bool) or not isinstance(cfg["crop"], int) or cfg["crop"] < 0 or cfg["crop"] % 8 \
             or (cfg["crop"] and cfg["inputs"] != "rgbdm"):
         raise ValueError(f"crop (the object window's side, pixels) must be 0 or a multiple of 8 with inputs 'rgbdm', "
                          f"got {cfg['crop']!r} with inputs {cfg['inputs']!r}")
     if cfg["pair_sampling"] not in PAIR_SAMPLING:
         raise ValueError(f"pair_sampling must be one of {PAIR_SAMPLING}, got {cfg['pair_sampling']!r}")
-    if cfg["pair_sampling"] == "motion" and not start_weighed:
-        raise ValueError("pair_sampling 'motion' weighs pairs by the motion start's targets: it needs init 'motion'")
+    if cfg["pair_sampling"] == "motion" and not has_poses:
+        raise ValueError("pair_sampling 'motion' weighs pairs by the motion start's targets: it needs init 'motion' "
+                         "with init_epochs ≠ 0, or mode 'supervised'")
     if cfg["rotation"] is None:  # the head's own: the twist head has no rotation output of its own
         cfg["rotation"] = "vector" if cfg["head"] == "twist" else "6d"
     if cfg["rotation"] not in ROTATIONS or (cfg["rotation"] == "6d" and cfg["head"] == "twist"):
