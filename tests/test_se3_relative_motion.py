@@ -5,12 +5,13 @@ graph and the object-centred origin against synthetic cases with known answers."
 import numpy as np
 import pytest
 import torch
+from scipy.spatial import cKDTree
 
 from fusionservo import geometry as g
 from fusionservo.data.demos import DemoSettings, generate_demos
 from fusionservo.se3.lie import se3_exp
-from fusionservo.se3.relative_motion import (accumulated_poses, centred_origin, masked_pair_losses, motion_poses, pair_motions,
-                                             pose_graph)
+from fusionservo.se3.relative_motion import (accumulated_poses, centred_origin, mask_points, masked_pair_losses, motion_poses,
+                                             pair_motions, point_cloud_loss, pose_graph)
 from fusionservo.se3.warp import pair_losses
 
 
@@ -56,6 +57,41 @@ def test_a_solved_pair_motion_is_close_to_the_rendered_one(box):
         pair_motions(rgb[s], depth[s], mask[s], K, gap=3, init=truth)
     with pytest.raises(ValueError, match="more than gap"):
         pair_motions(rgb[:1], depth[:1], mask[:1], K)
+
+
+def test_the_point_cloud_loss_is_the_chamfer_distance_and_zero_at_the_truth():
+    rng = np.random.default_rng(4)
+    X0 = rng.normal([0, 0, 0.6], 0.05, (2, 40, 3))
+    M = g.se3_exp(np.array([[0.01, 0.0, 0.02, 0.1, 0.05, 0.0], [0.0, -0.01, 0.0, 0.0, 0.0, 0.2]]))
+    X1 = np.einsum("bij,bpj->bpi", M[:, :3, :3], X0) + M[:, None, :3, 3]
+    valid = np.ones((2, 40), bool)
+    valid[1, 30:] = False  # padding, as mask_points leaves it
+    cloud = lambda X: (torch.tensor(np.where(valid[..., None], X, 0.0)), None, torch.tensor(valid))  # noqa: E731
+    points = (cloud(X0), cloud(X1))
+    assert float(point_cloud_loss(points, torch.tensor(M))) < 1e-12
+    off = M @ g.se3_exp(np.array([0.005, 0, 0, 0, 0.05, 0]))
+    Y = np.einsum("bij,bpj->bpi", off[:, :3, :3], X0) + off[:, None, :3, 3]
+    chamfer = []
+    for b in range(2):  # scipy's nearest neighbours, both ways, over the real points only
+        y, x = Y[b][valid[b]], X1[b][valid[b]]
+        chamfer.append(cKDTree(x).query(y)[0].mean() + cKDTree(y).query(x)[0].mean())
+    assert float(point_cloud_loss(points, torch.tensor(off))) == pytest.approx(np.mean(chamfer), rel=1e-9)
+
+
+def test_a_point_cloud_pair_motion_lowers_its_loss_and_turns_toward_the_rendered_one(box):
+    rgb, depth, mask, K, true, _ = box
+    s = slice(30, 43)
+    M = pair_motions(rgb[s], depth[s], mask[s], K, steps=200, loss="point-cloud")
+    truth = true[s][1:] @ np.linalg.inv(true[s][:-1])
+    ident = np.broadcast_to(np.eye(4), truth.shape)
+    clouds = [mask_points(torch.tensor(depth[s][k]).float(), torch.tensor(mask[s][k]), torch.tensor(K).float()) for k in (slice(0, -1), slice(1, None))]
+    at = lambda m: float(point_cloud_loss(clouds, torch.tensor(m).float()))  # noqa: E731
+    # The partial clouds' Chamfer minimum is not the truth (at 64×144 the identity scores better),
+    # yet the solve lowers it below both and still turns part of the way toward the truth.
+    assert at(M) < min(at(truth), at(ident))
+    assert _angle(truth, M).mean() < 0.9 * _angle(truth, ident).mean()
+    with pytest.raises(ValueError, match="loss must be one of"):
+        pair_motions(rgb[s], depth[s], mask[s], K, loss="chamfer")
 
 
 def test_the_motion_poses_track_the_flip_where_one_constant_pose_cannot(box):

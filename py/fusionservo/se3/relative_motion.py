@@ -12,7 +12,9 @@ parametrized about the centroid ``c`` of frame t's masked point cloud, ``M = [R(
 so a rotation does not also swing the object about the camera.
 
 The losses are evaluated on the mask's pixels only (:func:`masked_pair_losses`, the same
-numbers as :func:`.warp.pair_losses` at a fraction of the cost).
+numbers as :func:`.warp.pair_losses` at a fraction of the cost). ``loss="point-cloud"`` solves
+each pair on the masked point clouds alone instead (:func:`point_cloud_loss`, no image term):
+Table I's second row, the SE3-Pose-Net-like baseline built the same way.
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ from .. import geometry as geo
 from .lie import inverse, se3_exp, so3_log, twist_of
 from .warp import project
 
+#: What :func:`pair_motions` minimizes: seed 002's eqs. 5–6, or the point clouds' Chamfer distance.
+PAIR_LOSSES = ("photometric", "point-cloud")
 #: Pairs solved together (one Adam problem: the pairs are independent, the batch only amortizes).
 CHUNK = 64
 
@@ -90,6 +94,24 @@ def masked_pair_losses(rgb: tuple, depth: tuple, mask: tuple, M: torch.Tensor, K
     return forward[0] + backward[0], forward[1] + backward[1]
 
 
+def point_cloud_loss(points: tuple, M: torch.Tensor) -> torch.Tensor:
+    """Symmetric Chamfer distance (metres, mean over pairs) between frame t's masked point cloud
+    moved by ``M = g_{t+1}·g_t⁻¹`` ``(B, 4, 4)`` and frame t+1's: each point's distance to the
+    nearest point of the other cloud, averaged both ways. ``points``: both frames'
+    :func:`mask_points`. Without the images it cannot see a turn that leaves the cloud's shape
+    unchanged (seed 002 §VII.C on its point-cloud baseline)."""
+    (X0, _, v0), (X1, _, v1) = points
+    Y = torch.einsum("bij,bpj->bpi", M[:, :3, :3], X0) + M[:, None, :3, 3]
+    with torch.no_grad():  # the nearest points only; the distances to them carry the gradient, as the min's would
+        D = torch.cdist(Y, X1).masked_fill_(~(v0[:, :, None] & v1[:, None, :]), torch.inf)
+        to1, to0 = D.argmin(2), D.argmin(1)
+    pick = lambda X, i: torch.gather(X, 1, i[..., None].expand(-1, -1, 3))  # noqa: E731
+    near = lambda d, v: torch.where(v, d, 0).sum(1) / v.sum(1).clamp(min=1)  # noqa: E731
+    fw = near(torch.linalg.vector_norm(Y - pick(X1, to1), dim=-1), v0)
+    bw = near(torch.linalg.vector_norm(X1 - pick(Y, to0), dim=-1), v1)
+    return (fw + bw).mean()
+
+
 def _centred_motion(p: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
     """``[R(ω) | c + δ − R·c]`` of parameters ``p = (δ, ω)`` ``(B, 6)`` about centres ``c`` ``(B, 3)``."""
     M = se3_exp(twist_of(c + p[:, :3], p[:, 3:]))
@@ -98,14 +120,17 @@ def _centred_motion(p: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
 
 
 def pair_motions(rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.ndarray, gap: int = 1, init: np.ndarray | None = None,
-                 steps: int = 300, lr: float = 2e-3, consis_weight: float = 30.0) -> np.ndarray:
+                 steps: int = 300, lr: float = 2e-3, consis_weight: float = 30.0, loss: str = "photometric") -> np.ndarray:
     """``(N−gap, 4, 4)`` motions ``g_{t+gap}·g_t⁻¹`` (camera frame) of one demonstration's frames:
     ``rgb`` ``(N, H, W, 3)`` uint8, ``depth`` ``(N, H, W)`` metres (NaN unknown), ``mask``
     ``(N, H, W)`` bool; each minimizes photometric + ``consis_weight``·depth loss with Adam from
     ``init`` ``(N−gap, 4, 4)`` (default: the identity). A pair where either frame has no masked
     depth keeps its start. The default weight is the best of 0, 1, 10, 30, 100 and 300 on the
     flipping box's consecutive pairs at 64×144 (mean rotation error 0.0097 rad against the
-    true 0.032; 0.0102 at the objective's 10, 0.0128 at 0)."""
+    true 0.032; 0.0102 at the objective's 10, 0.0128 at 0). ``loss="point-cloud"``: the
+    :func:`point_cloud_loss` of the masked clouds instead, no image term."""
+    if loss not in PAIR_LOSSES:
+        raise ValueError(f"loss must be one of {PAIR_LOSSES}, got {loss!r}")
     if steps < 1 or lr <= 0 or gap < 1:
         raise ValueError(f"steps and gap must be ≥ 1 and lr > 0, got {steps}, {gap} and {lr}")
     n = len(rgb)
@@ -129,11 +154,15 @@ def pair_motions(rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.nda
         p = _centred_parameters(torch.tensor(out[t], dtype=torch.float32), centre).requires_grad_(True)
         opt = torch.optim.Adam([p], lr)
         for _ in range(steps):
-            photo, consis = masked_pair_losses(im, dp, mk, _centred_motion(p, centre), Kt, points)
-            # Sum over pairs, not mean: each pair's Adam step must not depend on how many share the chunk.
-            loss = (photo + consis_weight * consis) * len(t)
+            M = _centred_motion(p, centre)
+            if loss == "photometric":
+                photo, consis = masked_pair_losses(im, dp, mk, M, Kt, points)
+                value = photo + consis_weight * consis
+            else:
+                value = point_cloud_loss(points, M)
             opt.zero_grad()
-            loss.backward()
+            # Sum over pairs, not mean: each pair's Adam step must not depend on how many share the chunk.
+            (value * len(t)).backward()
             opt.step()
         with torch.no_grad():
             out[t] = _centred_motion(p, centre).double().numpy()
@@ -241,7 +270,7 @@ def motion_edges(rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.nda
     """The pose graph's edges ``(gap, M)`` of one demonstration: its consecutive pair motions, then
     the motions across each of ``gaps`` frames solved from their accumulation. ``solver``:
     :func:`pair_motions`'s ``steps``, ``lr`` and ``consis_weight`` (the longer gaps take
-    ``refine_steps`` instead of ``steps``: they start close)."""
+    ``refine_steps`` instead of ``steps``: they start close) and ``loss``."""
     if not gaps or gaps[0] != 1 or any(b <= a for a, b in zip(gaps, gaps[1:])):
         raise ValueError(f"gaps must rise from 1, got {gaps}")
     edges = [(1, pair_motions(rgb, depth, mask, K, **solver))]
