@@ -11,7 +11,7 @@ import torch
 from fusionservo import geometry as g
 from fusionservo.data.demos import DemoSettings, generate_demos
 from fusionservo.learn.run_folder import RunError
-from fusionservo.se3.evaluate import best_offset, evaluate_se3
+from fusionservo.se3.evaluate import best_offset, evaluate_se3, project_axes
 from fusionservo.se3.train import rms_errors, train_se3
 
 TINY = {"input_size": [32, 64], "width": 4, "levels": 2, "hidden": 16, "pairs_per_epoch": 12, "batch_size": 6,
@@ -47,7 +47,9 @@ def test_a_run_resumes_bit_for_bit_and_evaluates(demos, tmp_path):
     m = evaluate_se3(straight)
     saved = json.loads((straight / "eval" / "metrics.json").read_text())
     assert saved["e_pos_m"] == m["e_pos_m"] and np.isfinite([m["e_pos_m"], m["e_ori_rad"]]).all()
-    assert m["frames"] == 36 and (straight / "eval" / "trajectories.png").stat().st_size > 10_000
+    assert m["frames"] == 36
+    for figure in ("trajectories.png", "trajectories_3d.png", "axes.png"):
+        assert (straight / "eval" / figure).stat().st_size > 10_000
     with pytest.raises(RunError, match="already holds an se3 run"):
         train_se3({"demos": str(demos), "out": str(straight), "epochs": 2, **TINY})
     with pytest.raises(RunError, match="another config"):
@@ -218,3 +220,18 @@ def test_the_exported_estimator_gives_the_networks_poses_without_torch(demos, tm
         export_se3(run, tmp_path / "pose.bin")
     with pytest.raises(ValueError, match="a frame is rgb H×W×3 uint8"):
         estimator_input(np.zeros((8, 8)), np.zeros((8, 8)), (4, 4))
+
+
+def test_the_drawn_axes_are_opencvs_projection_of_the_object_frame():
+    import cv2
+
+    K = np.array([[300.0, 0, 191.5], [0, 300.0, 83.5], [0, 0, 1]])
+    cTo = np.eye(4)
+    cTo[:3, :3], cTo[:3, 3] = cv2.Rodrigues(np.array([0.3, -0.5, 0.2]))[0], [0.05, -0.02, 0.7]
+    uv = project_axes(cTo, K, 0.1)
+    points = np.vstack([np.zeros(3), 0.1 * np.eye(3)])
+    ref, _ = cv2.projectPoints(points, cv2.Rodrigues(cTo[:3, :3])[0], cTo[:3, 3], K, None)
+    np.testing.assert_allclose(uv, ref[:, 0], atol=1e-9)
+    behind = cTo.copy()
+    behind[2, 3] = -0.7
+    assert project_axes(behind, K) is None

@@ -1,5 +1,8 @@
 """Evaluating a trained pose network against the demonstrations' ground truth (seed 002 §VII.C):
-``fusionservo se3 evaluate --run RUN`` → ``RUN/eval/metrics.json`` and ``RUN/eval/trajectories.png``.
+``fusionservo se3 evaluate --run RUN`` → ``RUN/eval/metrics.json`` and three figures like seed
+002's: ``trajectories.png`` (Fig. 4, right: each world twist component over time),
+``trajectories_3d.png`` (Fig. 4, left: the object's path in the world) and ``axes.png`` (Fig. 3:
+the estimated object axes drawn on frames, beside the true ones).
 
 The estimate of frame t in the world is ``ĝ_wo = g_wc·exp(ξ̂^c_t)`` (eq. 10); ``E_pos`` and
 ``E_ori`` are the RMS over all frames of the position error and of the rotation angle between
@@ -67,6 +70,8 @@ def evaluate_se3(run: str | os.PathLike, demos: str | os.PathLike | None = None)
     out.mkdir(exist_ok=True)
     write_text_atomic(out / "metrics.json", json.dumps(metrics, indent=2))
     _plot(out / "trajectories.png", est, true, d.meta["task"])
+    _plot_paths(out / "trajectories_3d.png", est, true, d.meta["task"])
+    _plot_axes(out / "axes.png", d, est)
     return metrics
 
 
@@ -90,6 +95,82 @@ def _plot(path: Path, est: list, true: list, task: str) -> None:
         axes[0, k].set_title(f"{task}, demonstration {k}")
         axes[-1, k].set_xlabel("frame")
     axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+#: Length (m) of the object axes drawn by :func:`_plot_axes`, how many frames per demonstration,
+#: and the least width (px) of each zoomed panel.
+AXIS_LENGTH, AXES_FRAMES, ZOOM_PX = 0.08, 4, 90
+
+
+def project_axes(cTo: np.ndarray, K: np.ndarray, length: float = AXIS_LENGTH) -> np.ndarray | None:
+    """Pixels ``(4, 2)`` of the object frame's origin and of its x, y and z axis tips (``length``
+    metres) seen by a pinhole camera ``K`` at pose ``cTo``; None when any is behind the camera."""
+    X = cTo[:3, :3] @ np.vstack([np.zeros(3), length * np.eye(3)]).T + cTo[:3, 3:4]
+    if (X[2] <= 1e-6).any():
+        return None
+    uv = K @ (X / X[2])
+    return uv[:2].T
+
+
+def _plot_axes(path: Path, d, est: list) -> None:
+    """Seed 002 Fig. 3: the estimated object axes (x red, y green, z blue; thick) and the true ones
+    (thin, dotted) on :data:`AXES_FRAMES` evenly spaced left images of each demonstration."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    h, w = d.meta["size"]
+    fig, axes = plt.subplots(len(est), AXES_FRAMES, figsize=(2.6 * AXES_FRAMES, 2.8 * len(est) + 0.4), squeeze=False)
+    for k, (demo, e) in enumerate(zip(d.demos, est)):
+        inv = np.linalg.inv(demo.g_wc)
+        for col, t in enumerate(np.linspace(0, len(e) - 1, AXES_FRAMES + 2)[1:-1].round().astype(int)):
+            ax = axes[k, col]
+            ax.imshow(np.asarray(demo.left[t]))
+            drawn = [np.array([[0, 0], [w - 1, h - 1]])]
+            for pose, lw, style in ((demo.object_poses[t, 0], 1.0, ":"), (e[t], 2.5, "-")):
+                uv = project_axes(inv @ pose, d.K)
+                if uv is None:
+                    continue
+                drawn = drawn[1:] + [uv]
+                for i, colour in enumerate(("red", "lime", "blue")):
+                    ax.plot(uv[[0, i + 1], 0], uv[[0, i + 1], 1], style, color=colour, lw=lw)
+            # Zoomed on the axes (the object covers a few hundred of the frame's pixels), a square at least ZOOM_PX wide.
+            lo, hi = np.concatenate(drawn).min(0), np.concatenate(drawn).max(0)
+            centre, half = (lo + hi) / 2, max(ZOOM_PX / 2, (hi - lo).max() / 2 + 15)
+            ax.set_xlim(centre[0] - half, centre[0] + half)
+            ax.set_ylim(centre[1] + half, centre[1] - half)
+            ax.set_axis_off()
+            ax.set_title(f"demonstration {k}, frame {t}", fontsize=8)
+    fig.suptitle(f"{d.meta['task']}: estimated object axes (solid) and true ones (dotted), {AXIS_LENGTH * 100:.0f} cm", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _plot_paths(path: Path, est: list, true: list, task: str) -> None:
+    """Seed 002 Fig. 4, left: the object origin's path in the world, estimated against true, per demonstration."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(4 * len(est), 4))
+    for k, (e, t) in enumerate(zip(est, true)):
+        ax = fig.add_subplot(1, len(est), k + 1, projection="3d")
+        ax.plot(*t[:, :3, 3].T, "k-", lw=1, label="true")
+        ax.plot(*e[:, :3, 3].T, "C1-", lw=1, label="estimated")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_zlabel("z (m)")
+        ax.set_title(f"{task}, demonstration {k}")
+        ax.set_aspect("equal")  # metres alike on every axis: a flip looks like one
+        ax.locator_params(nbins=4)
+        ax.tick_params(labelsize=7)
+    fig.axes[0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
