@@ -117,7 +117,26 @@ def test_bad_configs_are_refused(demos, tmp_path):
         train_se3({"demos": str(demos), "out": str(tmp_path / "x"), "head": "twist", "rotation": "6d"})
     with pytest.raises(ValueError, match="crop .* must be 0 or a multiple of 8 with inputs 'rgbdm'"):
         train_se3({"demos": str(demos), "out": str(tmp_path / "x"), "head": "pose", "inputs": "rgbd", "crop": 16})
+    for size in ([48], [48, 4], [48.0, 96]):
+        with pytest.raises(ValueError, match="motion_size must be None"):
+            train_se3({"demos": str(demos), "out": str(tmp_path / "x"), "motion_size": size})
+    with pytest.raises(ValueError, match="loop_closures must be true or false"):
+        train_se3({"demos": str(demos), "out": str(tmp_path / "x"), "loop_closures": "yes"})
     assert not (tmp_path / "x").exists()
+
+
+def test_the_motion_start_solves_its_pairs_at_motion_size(demos, tmp_path):
+    from fusionservo.data.demos import load_demos
+    from fusionservo.se3.relative_motion import motion_poses
+    from fusionservo.se3.train import resized_frames
+
+    run = train_se3({**TINY, "init": "motion", "init_steps": 20, "epochs": 1, "motion_size": [48, 96], "demos": str(demos),
+                     "out": str(tmp_path / "a")})
+    frames, K = resized_frames(load_demos(demos), (48, 96))
+    f = frames[1]
+    direct = motion_poses(f["rgb"], f["depth"], f["mask"], K, f["g_wc"], steps=20, refine_steps=6)
+    with np.load(run / "motion_poses.npz") as z:
+        np.testing.assert_array_equal(z["demo_1"], direct)
 
 
 def test_motion_sampling_draws_pairs_in_proportion_to_their_turn_and_slide():
