@@ -2,14 +2,14 @@
 with the end poses known, for several pose-graph weightings, from one solve of the pair motions:
 
     python scripts/se3_accumulated_rows.py --demos DIR [--size 64 144] [--huber none 1.0 ...]
-        [--loss photometric|point-cloud] [--gaps 1 2 4 8] [--closures]
+        [--loss photometric|point-cloud] [--gaps 1 2 4 8]
 
 Solves each demonstration's pair motions once (:func:`fusionservo.se3.relative_motion.motion_edges`,
 the frames resized as the ``cpu`` preset's training does), then prints, as JSON per row, E_pos and
 E_ori (RMS over all frames, world frame, against the stored ground truth), the same after the
 best constant offset, and per demonstration. ``none`` is plain least squares; the default Huber
 threshold is ``relative_motion.HUBER``. ``--loss point-cloud`` solves the pairs on the masked point
-clouds alone (Table I's second row, SE3-Pose-Net-like); ``--gaps`` are the pose graph's spans; ``--closures`` adds its loop closures.
+clouds alone (Table I's second row, SE3-Pose-Net-like); ``--gaps`` are the pose graph's spans.
 """
 
 from __future__ import annotations
@@ -32,10 +32,9 @@ def main() -> None:
     p.add_argument("--huber", nargs="+", default=["none", "1.0"], help="pose-graph weightings: none or a Huber threshold")
     p.add_argument("--loss", choices=PAIR_LOSSES, default="photometric", help="what each pair's motion minimizes")
     p.add_argument("--gaps", type=int, nargs="+", default=[1, 2, 4, 8], help="the pose graph's spans in frames, rising from 1")
-    p.add_argument("--closures", action="store_true", help="add loop closures (relative_motion.closure_edges)")
     args = p.parse_args()
     frames, K = resized_frames(load_demos(args.demos), tuple(args.size))
-    edges = [motion_edges(f["rgb"], f["depth"], f["mask"], K, tuple(args.gaps), closures=args.closures, loss=args.loss) for f in frames]
+    edges = [motion_edges(f["rgb"], f["depth"], f["mask"], K, tuple(args.gaps), loss=args.loss) for f in frames]
     for known in (False, True):
         for h in args.huber:
             huber = None if h == "none" else float(h)
@@ -46,7 +45,7 @@ def main() -> None:
                 world.append(w)
                 per.append(rms_errors(w, f["wTo"]))
             W, T = np.concatenate(world), np.concatenate([f["wTo"] for f in frames])
-            print(json.dumps({"row": "semi (end poses known)" if known else "self", "loss": args.loss, "gaps": args.gaps, "closures": args.closures, "huber": huber, "e_pos_m": rms_errors(W, T)[0],
+            print(json.dumps({"row": "semi (end poses known)" if known else "self", "loss": args.loss, "gaps": args.gaps, "huber": huber, "e_pos_m": rms_errors(W, T)[0],
                               "e_ori_rad": rms_errors(W, T)[1], "aligned": rms_errors(W, T @ best_offset(W, T)), "demos": per}),
                   flush=True)
 

@@ -10,8 +10,8 @@ from scipy.spatial import cKDTree
 from fusionservo import geometry as g
 from fusionservo.data.demos import DemoSettings, generate_demos
 from fusionservo.se3.lie import se3_exp
-from fusionservo.se3.relative_motion import (accumulated_poses, centred_origin, closure_edges, mask_points, masked_pair_losses,
-                                             motion_poses, pair_motions, point_cloud_loss, pose_graph)
+from fusionservo.se3.relative_motion import (accumulated_poses, centred_origin, mask_points, masked_pair_losses, motion_poses,
+                                             pair_motions, point_cloud_loss, pose_graph)
 from fusionservo.se3.warp import pair_losses
 
 
@@ -136,30 +136,6 @@ def test_an_edge_with_its_own_sigma_outweighs_the_others():
     end = (29, (true[-1] @ np.linalg.inv(true[0]))[None], (1e-5, 1e-5))
     refined = pose_graph(chain, drifted + [end], np.zeros(3))
     assert _angle(refined[-1], true[-1]) < 1e-3 < _angle(chain[-1], true[-1])
-
-
-def test_a_loop_closure_ties_a_drifting_chain_back():
-    # The object turns 1 rad and back; every measured step is 0.004 rad off about the same axis.
-    n = 80
-    yaw = np.sin(np.linspace(0, np.pi, n)) * 1.0
-    true = np.stack([g.se3_exp(np.array([0.0, 0.0, 0.5, 0.0, 0.0, a])) for a in yaw])
-    drift = g.se3_exp(np.array([0, 0, 0, 0.004, 0, 0]))
-    steps = [(1, (true[1:] @ np.linalg.inv(true[:-1])) @ drift)]
-    chain = accumulated_poses(steps[0][1], true[0])
-    i, j = np.array([0, 5]), np.array([n - 1, n - 6])
-    closure = ((i, j), true[j] @ np.linalg.inv(true[i]))
-    rms = lambda p: np.sqrt((_angle(true, p) ** 2).mean())  # noqa: E731
-    assert rms(pose_graph(chain, steps + [closure], true[:, :3, 3].mean(0))) < 0.3 * rms(chain)
-
-
-def test_the_closures_pair_frames_back_near_an_earlier_pose(box):
-    rgb, depth, mask, K, true, _ = box
-    (i, j), M = closure_edges(rgb, depth, mask, K, true, stride=20, min_travel=2.0, max_angle=0.15)
-    turned = np.array([np.linalg.norm(g.so3_log(a[:3, :3].T @ b[:3, :3])) for a, b in zip(true[i], true[j])])
-    assert len(i) >= 2 and (j > i).all() and (turned <= 0.15).all()  # the box flips through 2π and is upright again
-    start = true[j] @ np.linalg.inv(true[i])
-    assert _angle(start, M).mean() < 0.05  # solved from the chain's motion, it stays near the truth
-    assert closure_edges(rgb, depth, mask, K, true, min_travel=1e3) is None
 
 
 def test_accumulated_poses_compose_and_stay_rotations():

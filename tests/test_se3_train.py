@@ -117,11 +117,9 @@ def test_bad_configs_are_refused(demos, tmp_path):
         train_se3({"demos": str(demos), "out": str(tmp_path / "x"), "head": "twist", "rotation": "6d"})
     with pytest.raises(ValueError, match="crop .* must be 0 or a multiple of 8 with inputs 'rgbdm'"):
         train_se3({"demos": str(demos), "out": str(tmp_path / "x"), "head": "pose", "inputs": "rgbd", "crop": 16})
-    for size in ([48], [48, 4], [48.0, 96]):
+    for size in ([48], [48, 4], [48.0, 96], 96):
         with pytest.raises(ValueError, match="motion_size must be None"):
             train_se3({"demos": str(demos), "out": str(tmp_path / "x"), "motion_size": size})
-    with pytest.raises(ValueError, match="loop_closures must be true or false"):
-        train_se3({"demos": str(demos), "out": str(tmp_path / "x"), "loop_closures": "yes"})
     assert not (tmp_path / "x").exists()
 
 

@@ -11,8 +11,7 @@ def _train(args: argparse.Namespace) -> int:
 
     config = {"demos": args.demos, "out": args.out, "mode": args.mode, "preset": args.preset, "seed": args.seed,
               "warp_depth": args.warp_depth,
-              "max_gap": args.max_gap, "init": args.init, "loop_closures": args.loop_closures, "resume": args.resume,
-              "progress": not args.quiet}
+              "max_gap": args.max_gap, "init": args.init, "resume": args.resume, "progress": not args.quiet}
     for key in ("epochs", "lr", "batch_size", "init_epochs", "init_steps", "augment_deg", "lr_schedule", "head", "inputs", "rotation", "crop",
                 "pair_sampling", "motion_size"):
         if getattr(args, key) is not None:
@@ -77,9 +76,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     tr.add_argument("--motion-size", type=int, nargs=2, metavar=("H", "W"),
                     help="frame size the motion start solves its pair motions at (default: the network's input size); "
                          "96 224 on the sweeper, whose handle covers about 115 pixels at 64×144")
-    tr.add_argument("--loop-closures", action="store_true",
-                    help="the motion start's pose graph also ties frames far apart where the object is back near an "
-                         "earlier pose (default off)")
     tr.add_argument("--augment-deg", type=float,
                     help="during the motion start, turn each pair's camera at random by up to this many degrees, its targets "
                          "with it (default 0: no augmentation)")

@@ -35,8 +35,6 @@ PAIR_LOSSES = ("photometric", "point-cloud")
 CHUNK = 64
 
 
-#: :func:`closure_edges`: the turn (rad) between two frames for a closure, and the most their poses may differ.
-CLOSURE_TRAVEL, CLOSURE_ANGLE = 0.5, 0.15
 #: ``sigma`` (m, rad) of the known end pose's edge in :func:`motion_poses`: far tighter than a pair's.
 ENDS_SIGMA = (1e-4, 1e-4)
 #: Huber threshold (whitened residual norm) of :func:`motion_poses`' pose graph: the best of none,
@@ -223,8 +221,7 @@ def _adjoint(T: np.ndarray) -> np.ndarray:
 def pose_graph(poses: np.ndarray, edges: list[tuple[int, np.ndarray]], centre: np.ndarray, sigma: tuple[float, float] = (0.003, 0.01),
                iterations: int = 20, huber: float | None = None) -> np.ndarray:
     """Poses ``(N, 4, 4)`` that best agree with measured motions: ``edges`` holds ``(gap, M)``
-    with ``M[t] ≈ g_{t+gap}·g_t⁻¹`` (or ``(gap, M, sigma)`` with that edge's own ``sigma``; a
-    ``gap`` may also be frame indices ``(i, j)``, two arrays, with ``M[e] ≈ g_{j[e]}·g_{i[e]}⁻¹``);
+    with ``M[t] ≈ g_{t+gap}·g_t⁻¹`` (or ``(gap, M, sigma)`` with that edge's own ``sigma``);
     minimizes ``Σ‖log(M⁻¹·g_{t+gap}·g_t⁻¹)‖²`` (translation over ``sigma[0]`` metres, rotation
     over ``sigma[1]`` radians) by Gauss–Newton over left
     perturbations ``g ← exp(δ)·g``, the first pose held: with ``E = M⁻¹·g_j·g_i⁻¹`` near ``I``,
@@ -239,8 +236,8 @@ def pose_graph(poses: np.ndarray, edges: list[tuple[int, np.ndarray]], centre: n
     shift[:3, 3] = -np.asarray(centre, dtype=float)
     P = shift @ poses
     weight = lambda s: np.array([1 / s[0]] * 3 + [1 / s[1]] * 3)  # noqa: E731
-    ends = lambda k: k if isinstance(k, tuple) else (np.arange(n - k), np.arange(k, n))  # noqa: E731
-    meas = [(*ends(k), np.linalg.inv(shift @ M @ np.linalg.inv(shift)), weight(rest[0] if rest else sigma)) for k, M, *rest in edges]
+    meas = [(np.arange(n - k), np.arange(k, n), np.linalg.inv(shift @ M @ np.linalg.inv(shift)), weight(rest[0] if rest else sigma))
+            for k, M, *rest in edges]
     for _ in range(iterations):
         rows, cols, vals, res = [], [], [], []
         r0 = 0
@@ -269,10 +266,9 @@ def pose_graph(poses: np.ndarray, edges: list[tuple[int, np.ndarray]], centre: n
 
 
 def motion_edges(rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.ndarray, gaps: tuple[int, ...] = (1, 2, 4, 8),
-                 refine_steps: int = 100, closures: bool = False, **solver) -> list[tuple]:
+                 refine_steps: int = 100, **solver) -> list[tuple[int, np.ndarray]]:
     """The pose graph's edges ``(gap, M)`` of one demonstration: its consecutive pair motions, then
-    the motions across each of ``gaps`` frames solved from their accumulation, and with
-    ``closures`` the :func:`closure_edges` of that accumulation. ``solver``:
+    the motions across each of ``gaps`` frames solved from their accumulation. ``solver``:
     :func:`pair_motions`'s ``steps``, ``lr`` and ``consis_weight`` (the longer gaps take
     ``refine_steps`` instead of ``steps``: they start close) and ``loss``."""
     if not gaps or gaps[0] != 1 or any(b <= a for a, b in zip(gaps, gaps[1:])):
@@ -282,36 +278,7 @@ def motion_edges(rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.nda
     for k in (k for k in gaps[1:] if k < len(rgb)):
         start = poses[k:] @ np.linalg.inv(poses[:-k])
         edges.append((k, pair_motions(rgb, depth, mask, K, gap=k, init=start, **{**solver, "steps": refine_steps})))
-    loop = closure_edges(rgb, depth, mask, K, poses, refine_steps=refine_steps, **solver) if closures else None
-    return edges + ([loop] if loop else [])
-
-
-def closure_edges(rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.ndarray, chain: np.ndarray, stride: int = 4,
-                  min_travel: float = CLOSURE_TRAVEL, max_angle: float = CLOSURE_ANGLE, refine_steps: int = 100,
-                  **solver) -> tuple | None:
-    """Loop closures: an edge ``((i, j), M)`` between frames far apart in time where the object
-    is back near an earlier pose. From the accumulated ``chain`` (its poses ``(N, 4, 4)``), for
-    every ``stride``-th frame i, the later frame j that it turned through at least ``min_travel``
-    radians to reach and whose pose is nearest in rotation, kept when within ``max_angle``; each
-    such pair's motion is then solved from the chain's (:func:`pair_motions`, ``refine_steps``).
-    A closure ties the chain across its drift, as a revisited place does in SLAM; None when
-    there is none."""
-    steps = np.r_[0.0, np.cumsum(np.linalg.norm(geo.so3_log(chain[1:, :3, :3] @ np.swapaxes(chain[:-1, :3, :3], 1, 2)), axis=1))]
-    pairs = []
-    for i in range(0, len(chain), stride):
-        later = np.flatnonzero(steps - steps[i] >= min_travel)
-        if not len(later):
-            break
-        angle = np.linalg.norm(geo.so3_log(chain[later, :3, :3] @ chain[i, :3, :3].T), axis=1)
-        if angle.min() <= max_angle:
-            pairs.append((i, later[int(np.argmin(angle))]))
-    if not pairs:
-        return None
-    i, j = (np.array(x) for x in zip(*pairs))
-    both = np.r_[i, j]  # frames i… then j…: the pairs at gap len(i) are the closures
-    start = chain[j] @ np.linalg.inv(chain[i])
-    M = pair_motions(rgb[both], depth[both], mask[both], K, gap=len(i), init=start, **{**solver, "steps": refine_steps})
-    return ((i, j), M)
+    return edges
 
 
 def poses_from_edges(edges: list[tuple[int, np.ndarray]], depth: np.ndarray, mask: np.ndarray, K: np.ndarray, g_wc: np.ndarray,
@@ -346,8 +313,7 @@ def poses_from_edges(edges: list[tuple[int, np.ndarray]], depth: np.ndarray, mas
 
 def motion_poses(rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.ndarray, g_wc: np.ndarray, gaps: tuple[int, ...] = (1, 2, 4, 8),
                  refine_steps: int = 100, ends: tuple[np.ndarray, np.ndarray] | None = None, huber: float | None = HUBER,
-                 closures: bool = False, **solver) -> np.ndarray:
+                 **solver) -> np.ndarray:
     """``(N, 4, 4)`` poses ``cTo`` of one demonstration from its pair motions:
     :func:`poses_from_edges` of :func:`motion_edges` (their arguments)."""
-    edges = motion_edges(rgb, depth, mask, K, gaps, refine_steps, closures, **solver)
-    return poses_from_edges(edges, depth, mask, K, g_wc, ends, huber)
+    return poses_from_edges(motion_edges(rgb, depth, mask, K, gaps, refine_steps, **solver), depth, mask, K, g_wc, ends, huber)

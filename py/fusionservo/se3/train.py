@@ -20,8 +20,7 @@ learned (docs/guide/demos.md): hence the default. The start draws its pairs by m
 (``pair_sampling="motion"``, :func:`motion_weights`) and Adam's rate decays by a half cosine
 (``lr_schedule="cosine"``): both let the network fit the few frames of each flip, not only the rests.
 ``motion_size`` solves the start's pair motions on frames of another size than the network's
-input (the poses are the camera's, whatever the size), and ``loop_closures`` adds its pose
-graph's loop closures (:func:`.relative_motion.closure_edges`).
+input (the poses are the camera's, whatever the size).
 ``mode="self"`` uses the losses of :mod:`.objective` only; ``mode="semi"`` takes the world
 poses of the two end frames of each demonstration as known (seed 002 §IV.B): its motion start
 holds them in the pose graph (:func:`.relative_motion.motion_poses` ``ends``), and the mode's
@@ -70,7 +69,7 @@ LR_SCHEDULES = ("constant", "cosine")
 DEFAULTS = {"demos": None, "out": None, "mode": "self", "preset": "cpu", "seed": 0, "bench_weight": 10.0, "head": "anchored",
             "warp_depth": "completed", "max_gap": 1, "init": "motion", "init_epochs": None, "init_steps": 300, "augment_deg": 0.0,
             "lr_schedule": "cosine", "inputs": "rgbdm", "rotation": None, "crop": None, "pair_sampling": None,
-            "motion_size": None, "loop_closures": False,
+            "motion_size": None,
             "weights": asdict(LossWeights()), **PRESETS["cpu"]}
 RUNTIME = ("resume", "progress")
 
@@ -125,10 +124,8 @@ def resolve(config: Mapping) -> dict:
     if not (cfg["epochs"] >= 1 and cfg["batch_size"] >= 1 and cfg["lr"] > 0):
         raise ValueError("epochs and batch_size must be ≥ 1 and lr > 0")
     size = cfg["motion_size"]
-    if size is not None and (len(size) != 2 or any(isinstance(x, bool) or not isinstance(x, int) or x < 8 for x in size)):
+    if size is not None and (not isinstance(size, (list, tuple)) or len(size) != 2 or any(isinstance(x, bool) or not isinstance(x, int) or x < 8 for x in size)):
         raise ValueError(f"motion_size must be None (the input size) or [H, W], each an integer ≥ 8, got {size!r}")
-    if not isinstance(cfg["loop_closures"], bool):
-        raise ValueError(f"loop_closures must be true or false, got {cfg['loop_closures']!r}")
     if cfg["init"] not in INITS:
         raise ValueError(f"init must be 'motion' (start from the accumulated pair motions) or 'none', got {cfg['init']!r}")
     whole = lambda v, least: not isinstance(v, bool) and isinstance(v, int) and v >= least  # noqa: E731
@@ -205,13 +202,12 @@ def motion_weights(poses: list[np.ndarray], rows: np.ndarray, metres_per_radian:
     return w / w.sum()
 
 
-def motion_targets(run: Path, frames: list[dict], K: np.ndarray, steps: int, progress: bool, ends: bool = False,
-                   closures: bool = False) -> list[np.ndarray]:
+def motion_targets(run: Path, frames: list[dict], K: np.ndarray, steps: int, progress: bool, ends: bool = False) -> list[np.ndarray]:
     """``init="motion"``'s targets: every demonstration's poses from its accumulated pair motions
-    (:func:`.relative_motion.motion_poses`, ``steps`` Adam steps per consecutive pair; with its
-    loop ``closures``), computed once and kept in ``RUN/motion_poses.npz``; ``ends`` (the
-    semi-supervised mode): with each demonstration's known first and last poses. The poses are
-    camera-frame ``cTo``, whatever size ``frames`` were resized to."""
+    (:func:`.relative_motion.motion_poses`, ``steps`` Adam steps per consecutive pair), computed
+    once and kept in ``RUN/motion_poses.npz``; ``ends`` (the semi-supervised mode): with each
+    demonstration's known first and last poses. The poses are camera-frame ``cTo``, whatever
+    size ``frames`` were resized to."""
     from tqdm import tqdm
 
     from .relative_motion import motion_poses
@@ -221,8 +217,7 @@ def motion_targets(run: Path, frames: list[dict], K: np.ndarray, steps: int, pro
         with np.load(path) as z:
             return [z[f"demo_{k}"] for k in range(len(frames))]
     known = lambda f: (np.linalg.inv(f["g_wc"]) @ f["wTo"][[0, -1]]) if ends else None  # noqa: E731
-    out = [motion_poses(f["rgb"], f["depth"], f["mask"], K, f["g_wc"], steps=steps, refine_steps=max(1, steps // 3), ends=known(f),
-                        closures=closures)
+    out = [motion_poses(f["rgb"], f["depth"], f["mask"], K, f["g_wc"], steps=steps, refine_steps=max(1, steps // 3), ends=known(f))
            for f in tqdm(frames, desc="pair motions", unit="demo", disable=not progress, leave=False)]
     buf = io.BytesIO()
     np.savez(buf, **{f"demo_{k}": p for k, p in enumerate(out)})
@@ -309,7 +304,7 @@ def _fit(cfg: dict, run: Path, demos: Demonstrations, state: dict | None, progre
     if targets is None and cfg["init"] == "motion" and start_epochs:
         size = tuple(cfg["motion_size"] or cfg["input_size"])
         at = (frames, K) if size == tuple(cfg["input_size"]) else resized_frames(demos, size)
-        targets = motion_targets(run, *at, cfg["init_steps"], progress, ends=cfg["mode"] == "semi", closures=cfg["loop_closures"])
+        targets = motion_targets(run, *at, cfg["init_steps"], progress, ends=cfg["mode"] == "semi")
     draw = motion_weights(targets, pairs) if cfg["pair_sampling"] == "motion" else None
     history, start = [], 0
     if state is not None:
