@@ -116,12 +116,13 @@ def project_axes(cTo: np.ndarray, K: np.ndarray, length: float = AXIS_LENGTH) ->
 
 
 def _plot_axes(path: Path, d, est: list) -> None:
-    """Seed 002 Fig. 3: the estimated object axes (x red, y green, z blue; thick) and the true ones
-    (thin, dotted) on :data:`AXES_FRAMES` evenly spaced left images of each demonstration."""
+    """Seed 002 Fig. 3: the estimated object axes (x red, y green, z blue; solid) and the true ones
+    (dashed) on :data:`AXES_FRAMES` evenly spaced left images of each demonstration."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib import patheffects
 
     h, w = d.meta["size"]
     fig, axes = plt.subplots(len(est), AXES_FRAMES, figsize=(2.6 * AXES_FRAMES, 2.8 * len(est) + 0.4), squeeze=False)
@@ -130,22 +131,24 @@ def _plot_axes(path: Path, d, est: list) -> None:
         for col, t in enumerate(np.linspace(0, len(e) - 1, AXES_FRAMES + 2)[1:-1].round().astype(int)):
             ax = axes[k, col]
             ax.imshow(np.asarray(demo.left[t]))
-            drawn = [np.array([[0, 0], [w - 1, h - 1]])]
-            for pose, lw, style in ((demo.object_poses[t, 0], 1.0, ":"), (e[t], 2.5, "-")):
+            drawn = []
+            for pose, lw, style in ((demo.object_poses[t, 0], 1.5, "--"), (e[t], 2.5, "-")):
                 uv = project_axes(inv @ pose, d.K)
                 if uv is None:
                     continue
-                drawn = drawn[1:] + [uv]
-                for i, colour in enumerate(("red", "lime", "blue")):
-                    ax.plot(uv[[0, i + 1], 0], uv[[0, i + 1], 1], style, color=colour, lw=lw)
+                drawn.append(uv)
+                for i, colour in enumerate(("red", "lime", "blue")):  # a white edge to stand out on the textures
+                    ax.plot(uv[[0, i + 1], 0], uv[[0, i + 1], 1], style, color=colour, lw=lw,
+                            path_effects=[patheffects.Stroke(linewidth=lw + 1.5, foreground="white"), patheffects.Normal()])
             # Zoomed on the axes (the object covers a few hundred of the frame's pixels), a square at least ZOOM_PX wide.
-            lo, hi = np.concatenate(drawn).min(0), np.concatenate(drawn).max(0)
+            seen = np.concatenate(drawn or [np.array([[0.0, 0.0], [w - 1.0, h - 1.0]])])  # the whole frame when neither is ahead
+            lo, hi = seen.min(0), seen.max(0)
             centre, half = (lo + hi) / 2, max(ZOOM_PX / 2, (hi - lo).max() / 2 + 15)
             ax.set_xlim(centre[0] - half, centre[0] + half)
             ax.set_ylim(centre[1] + half, centre[1] - half)
             ax.set_axis_off()
             ax.set_title(f"demonstration {k}, frame {t}", fontsize=8)
-    fig.suptitle(f"{d.meta['task']}: estimated object axes (solid) and true ones (dotted), {AXIS_LENGTH * 100:.0f} cm", fontsize=9)
+    fig.suptitle(f"{d.meta['task']}: estimated object axes (solid) and true ones (dashed), {AXIS_LENGTH * 100:.0f} cm", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
