@@ -11,26 +11,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .._plots import pyplot, save_figure
+
 if TYPE_CHECKING:  # report draws episodes; servo writes reports with it, so no runtime import
     from .servo import EpisodeResult
 
 CHANNELS = ("vx (m/s)", "vy (m/s)", "vz (m/s)", "ωx (rad/s)", "ωy (rad/s)", "ωz (rad/s)")
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, path: str | Path, dpi: int) -> Path:
-    """Writes ``fig`` to ``path`` and frees it."""
-    fig.savefig(path, dpi=dpi)
-    _plt().close(fig)
-    return Path(path)
 
 
 def legend_labels(names: Sequence[str]) -> dict[str, str]:
@@ -50,7 +36,7 @@ def legend_labels(names: Sequence[str]) -> dict[str, str]:
 
 def plot_twists(results: Sequence[EpisodeResult], path: str | Path, title: str = "") -> Path:
     """Six panels, one per twist channel, one line per episode (seed 000 Figs. 8–9)."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(2, 3, figsize=(13, 6.5), sharex=True, constrained_layout=True)
     label = legend_labels([r.controller for r in results])
     for r in results:
@@ -64,12 +50,12 @@ def plot_twists(results: Sequence[EpisodeResult], path: str | Path, title: str =
     uniq = dict(zip(labels, handles))
     fig.legend(uniq.values(), uniq.keys(), loc="outside lower center", ncol=min(len(uniq), 4), fontsize=8)
     fig.suptitle(title or "camera twist commanded by each controller")
-    return _save(fig, path, 100)
+    return save_figure(fig, path, 100)
 
 
 def plot_pixel_mse(results: Sequence[EpisodeResult], path: str | Path, title: str = "") -> Path:
     """Pixel MSE between desired and current images over time (seed 000 Fig. 10, eq. 7), log scale."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
     label = legend_labels([r.controller for r in results])
     for r in results:
@@ -77,12 +63,12 @@ def plot_pixel_mse(results: Sequence[EpisodeResult], path: str | Path, title: st
     ax.set(xlabel="time (s)", ylabel="pixel MSE (0–255²)", title=title or "pixel MSE to the desired image")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    return _save(fig, path, 100)
+    return save_figure(fig, path, 100)
 
 
 def plot_errors(results: Sequence[EpisodeResult], path: str | Path) -> Path:
     """Translation and rotation error to the desired pose over time, log scale."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
     label = legend_labels([r.controller for r in results])
     for r in results:
@@ -93,12 +79,12 @@ def plot_errors(results: Sequence[EpisodeResult], path: str | Path) -> Path:
     for ax in axes:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-    return _save(fig, path, 100)
+    return save_figure(fig, path, 100)
 
 
 def montage(results: Sequence[EpisodeResult], path: str | Path) -> Path:
     """Per episode one row: desired, initial, final, |desired − initial|, |desired − final|."""
-    plt = _plt()
+    plt = pyplot()
     n = len(results)
     fig, axes = plt.subplots(n, 5, figsize=(13, 2.8 * n), squeeze=False, constrained_layout=True)
     label = legend_labels([r.controller for r in results])
@@ -111,4 +97,4 @@ def montage(results: Sequence[EpisodeResult], path: str | Path) -> Path:
             ax.imshow(im)
             ax.set_title(f"{label[r.controller]}: {t}" if t == "desired" else t, fontsize=8)
             ax.axis("off")
-    return _save(fig, path, 90)
+    return save_figure(fig, path, 90)

@@ -24,6 +24,7 @@ import numpy as np
 
 from .. import geometry as g
 from .._io import write_text_atomic
+from .._plots import pyplot, save_figure
 from ..data.demos import load_demos
 from .lie import se3_exp
 from .train import load_se3_run, predict, resized_frames, rms_errors
@@ -77,10 +78,7 @@ def evaluate_se3(run: str | os.PathLike, demos: str | os.PathLike | None = None)
 
 def _plot(path: Path, est: list, true: list, task: str) -> None:
     """Seed 002 Fig. 4's right half: each world twist component of ``ĝ_wo`` against the truth, per demonstration."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(6, len(est), figsize=(4 * len(est), 9), sharex="col", squeeze=False)
     names = ["v_x", "v_y", "v_z", "ω_x", "ω_y", "ω_z"]
@@ -96,8 +94,7 @@ def _plot(path: Path, est: list, true: list, task: str) -> None:
         axes[-1, k].set_xlabel("frame")
     axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path, 90)
 
 
 #: Length (m) of the object axes drawn by :func:`_plot_axes`, how many frames per demonstration,
@@ -118,10 +115,7 @@ def project_axes(cTo: np.ndarray, K: np.ndarray, length: float = AXIS_LENGTH) ->
 def _plot_axes(path: Path, d, est: list) -> None:
     """Seed 002 Fig. 3: the estimated object axes (x red, y green, z blue; solid) and the true ones
     (dashed) on :data:`AXES_FRAMES` evenly spaced left images of each demonstration."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     from matplotlib import patheffects
 
     h, w = d.meta["size"]
@@ -150,16 +144,12 @@ def _plot_axes(path: Path, d, est: list) -> None:
             ax.set_title(f"demonstration {k}, frame {t}", fontsize=8)
     fig.suptitle(f"{d.meta['task']}: estimated object axes (solid) and true ones (dashed), {AXIS_LENGTH * 100:.0f} cm", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path, 90)
 
 
 def _plot_paths(path: Path, est: list, true: list, task: str) -> None:
     """Seed 002 Fig. 4, left: the object origin's path in the world, estimated against true, per demonstration."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig = plt.figure(figsize=(4 * len(est), 4))
     for k, (e, t) in enumerate(zip(est, true)):
@@ -175,5 +165,4 @@ def _plot_paths(path: Path, est: list, true: list, task: str) -> None:
         ax.tick_params(labelsize=7)
     fig.axes[0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path, 90)

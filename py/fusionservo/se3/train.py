@@ -123,12 +123,12 @@ def resolve(config: Mapping) -> dict:
         raise ValueError(f"input_size {h}×{w} must be divisible by 2^levels = {2 ** cfg['levels']}")
     if not (cfg["epochs"] >= 1 and cfg["batch_size"] >= 1 and cfg["lr"] > 0):
         raise ValueError("epochs and batch_size must be ≥ 1 and lr > 0")
-    size = cfg["motion_size"]
-    if size is not None and (not isinstance(size, (list, tuple)) or len(size) != 2 or any(isinstance(x, bool) or not isinstance(x, int) or x < 8 for x in size)):
-        raise ValueError(f"motion_size must be None (the input size) or [H, W], each an integer ≥ 8, got {size!r}")
     if cfg["init"] not in INITS:
         raise ValueError(f"init must be 'motion' (start from the accumulated pair motions) or 'none', got {cfg['init']!r}")
     whole = lambda v, least: not isinstance(v, bool) and isinstance(v, int) and v >= least  # noqa: E731
+    size = cfg["motion_size"]
+    if size is not None and not (isinstance(size, (list, tuple)) and len(size) == 2 and all(whole(x, 8) for x in size)):
+        raise ValueError(f"motion_size must be None (the input size) or [H, W], each an integer ≥ 8, got {size!r}")
     if cfg["init_epochs"] is not None and not whole(cfg["init_epochs"], 0):
         raise ValueError(f"init_epochs must be an integer ≥ 0 or None (every epoch), got {cfg['init_epochs']!r}")
     if isinstance(cfg["augment_deg"], bool) or not isinstance(cfg["augment_deg"], (int, float)) \
