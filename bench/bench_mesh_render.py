@@ -2,15 +2,15 @@
 
     python bench/bench_mesh_render.py [--size 227] [--triangles 20000] [--frames 200] [--repeat 3] [--dump PATH]
 
-The scene is the Middlebury motorcycle's mesh (``rgbd:motorcycle``), its grid coarsened until
-it has at least ``--triangles`` triangles or fewer, seen through its left camera scaled to a
+The scene is the Middlebury motorcycle's mesh (``rgbd:motorcycle``), its grid unmerged and
+coarsened until it has ``--triangles`` triangles or fewer, seen through its left camera scaled to a
 ``size × size`` image, from ``frames`` poses a few centimetres around the left camera. Timed:
 (a) one frame per call (the servo loop's case: two bands of rows on two threads), (b) all frames in one batched call
 (both cores), (c) pybullet's TinyRenderer (``getCameraImage(..., renderer=ER_TINY_RENDERER)``,
 RGB + depth + segmentation, as ours gives) on the same vertices, texture coordinates and
 texture, when pybullet is installed (``pip install pybullet``: a benchmark dependency only);
 (d) the UR5 servo loop with PBVS, one episode of ``--loop-steps`` steps (one thread), on
-``rgbd:motorcycle`` at ``size`` (its default mesh) and on the planar ``builtin:coffee``.
+``rgbd:motorcycle`` at ``size`` (its default mesh, flat cells merged) and on the planar ``builtin:coffee``.
 Targets (issue 13): batched ≥ 1,000 frames/s at 227×227 for 20k triangles on 2 cores,
 ≥ 10× TinyRenderer's frames/s, and the loop on a mesh scene ≥ 1,000 steps/s.
 """
@@ -27,7 +27,8 @@ import numpy as np
 from _timing import best
 from fusionservo import _core
 from fusionservo import geometry as g
-from fusionservo.data.mesh_scene import MeshScene, grid_mesh, motorcycle, motorcycle_capture
+from fusionservo.data.depth_mesh import grid_mesh
+from fusionservo.data.mesh_scene import MeshScene, motorcycle, motorcycle_capture
 from fusionservo.data.scene import Scene
 from fusionservo.loop.servo import LoopSettings, run_episodes, start_poses
 
@@ -111,7 +112,7 @@ def main() -> None:
     step = 1
     while len(grid_mesh(cap.depth, cap.K_left, step, 0.05)[2]) > args.triangles:
         step += 1
-    scene = motorcycle(step)[0]
+    scene = motorcycle(step, flat_tolerance=0.0)[0]  # the grid itself: TinyRenderer gets the same mesh
     n_tri = scene.objects[0].mesh.n_triangles
     K = scaled_camera(scene.K, scene.size[1], args.size)
     rng = np.random.default_rng(0)

@@ -8,7 +8,8 @@ import pytest
 
 from fusionservo import _core
 from fusionservo import geometry as g
-from fusionservo.data.mesh_scene import MeshObject, MeshScene, grid_mesh, motorcycle
+from fusionservo.data.depth_mesh import grid_mesh
+from fusionservo.data.mesh_scene import MeshObject, MeshScene, motorcycle
 from fusionservo.data.scene import Scene
 
 

@@ -9,8 +9,10 @@ Sources:
 - an RGB-D capture (:meth:`MeshScene.from_rgbd`): every ``step``-th pixel back-projected with its
   depth (``X = Z·K⁻¹(u, v, 1)``) to a vertex, textured by the full-resolution image; grid cells
   whose depths are unknown or jump by more than ``max_jump`` (relative) are dropped, so no
-  triangle bridges a foreground edge and the background behind it. The capture's camera is the
-  scene's reference camera, placed at a world pose the UR5 reaches (the mesh moves with it);
+  triangle bridges a foreground edge and the background behind it, and flat blocks of cells
+  merge into larger ones (:mod:`~fusionservo.data.depth_mesh`, ``flat_tolerance``). The
+  capture's camera is the scene's reference camera, placed at a world pose the UR5 reaches (the
+  mesh moves with it);
 - a file ``PATH.npz`` with ``rgb`` (H×W×3 uint8), ``depth`` (H×W metres; NaN or 0 = unknown)
   and ``K`` (3×3 pixels) (:meth:`MeshScene.load`);
 - ``rgbd:motorcycle``: the Middlebury 2014 "Motorcycle" stereo pair scikit-image ships, at a
@@ -31,6 +33,7 @@ import numpy as np
 from .. import _core
 from .. import geometry as g
 from .._io import as_float_array, batch, check_rgb
+from .depth_mesh import grid_mesh
 from .scene import DEFAULT_POSE, Scene
 
 #: Middlebury 2014 "Motorcycle" calibration (calib.txt) at its full 2964×2000 resolution.
@@ -38,6 +41,9 @@ MOTORCYCLE_FULL = {"f": 3979.911, "cx0": 1244.772, "cx1": 1369.115, "cy": 1019.5
                    "doffs": 124.343, "width": 2964, "height": 2000}
 #: Relative depth step across one grid cell above which a capture's cell is not meshed.
 DEFAULT_MAX_JUMP = 0.05
+#: Relative inverse-depth error within which a capture's flat grid blocks merge into larger cells
+#: (:mod:`~fusionservo.data.depth_mesh`); 0 meshes every cell.
+DEFAULT_FLAT_TOLERANCE = 2e-3
 #: The scene spec of the Middlebury motorcycle as a mesh (``builtin:motorcycle`` is its left view
 #: as a planar photograph, :data:`~fusionservo.data.scene.BUILTIN_SCENES`).
 MOTORCYCLE_SPEC = "rgbd:motorcycle"
@@ -90,7 +96,8 @@ class MeshScene:
     @classmethod
     def from_rgbd(cls, name: str, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, step: int = 1,
                   max_jump: float = DEFAULT_MAX_JUMP, fill=(0, 0, 0), near: float = DEFAULT_NEAR,
-                  reference_pose=DEFAULT_POSE, texture_scale: float = 1.0) -> "MeshScene":
+                  reference_pose=DEFAULT_POSE, texture_scale: float = 1.0,
+                  flat_tolerance: float = DEFAULT_FLAT_TOLERANCE) -> "MeshScene":
         """The mesh of one RGB-D capture (module docstring), seen through the capture's own camera,
         which is placed at ``reference_pose`` in the world (default: the planar scenes' reference
         camera, 0.746 m above the robot's table looking down, which the UR5 reaches).
@@ -107,7 +114,8 @@ class MeshScene:
             raise ValueError(f"max_jump must be > 0, got {max_jump}")
         if not 0 < texture_scale <= 1:
             raise ValueError(f"texture_scale must be in (0, 1], got {texture_scale}")
-        positions, texcoords, triangles = grid_mesh(depth, as_float_array(K, "K"), int(step), float(max_jump))
+        positions, texcoords, triangles = grid_mesh(depth, as_float_array(K, "K"), int(step), float(max_jump),
+                                                    float(flat_tolerance))
         texture = rgb
         if texture_scale < 1:
             import cv2
@@ -156,10 +164,11 @@ class MeshScene:
 
     @classmethod
     def load(cls, spec: str, size: int | tuple[int, int] | None = None, step: int | None = None,
-             max_jump: float = DEFAULT_MAX_JUMP) -> "MeshScene":
+             max_jump: float = DEFAULT_MAX_JUMP, flat_tolerance: float = DEFAULT_FLAT_TOLERANCE) -> "MeshScene":
         """``rgbd:motorcycle`` or an RGB-D capture ``PATH.npz`` (module docstring), seen at ``size``
         (``None``: the capture's own; otherwise :meth:`at_size`). ``step``: the mesh's grid step
-        in capture pixels; ``None`` picks the one whose cells span about two pixels at ``size``.
+        in capture pixels; ``None`` picks the one whose cells span about two pixels at ``size``;
+        ``flat_tolerance``: flat blocks of cells merge (:mod:`~fusionservo.data.depth_mesh`).
         The texture is area-averaged to ``size``'s scale (``from_rgbd``'s ``texture_scale``), as a
         planar scene's photograph is resized to its working size."""
         if not is_mesh_spec(spec):
@@ -182,9 +191,11 @@ class MeshScene:
         scale = 1.0 if target is None else max(target[0] / rgb.shape[0], target[1] / rgb.shape[1])  # at_size's
         if step is None:
             step = max(1, int(2 / max(scale, 1e-9)))
-        scene = cls.from_rgbd(name, rgb, depth, K, step, max_jump, texture_scale=min(1.0, scale))
+        scene = cls.from_rgbd(name, rgb, depth, K, step, max_jump, texture_scale=min(1.0, scale),
+                              flat_tolerance=flat_tolerance)
         scene = scene if target is None or target == scene.size else scene.at_size(target)
-        scene._source = {"spec": spec, "size": list(scene.size), "step": int(step), "max_jump": float(max_jump)}
+        scene._source = {"spec": spec, "size": list(scene.size), "step": int(step), "max_jump": float(max_jump),
+                         "flat_tolerance": float(flat_tolerance)}
         return scene
 
     def at_size(self, size: int | tuple[int, int]) -> "MeshScene":
@@ -220,7 +231,7 @@ class MeshScene:
         # Worker processes (DAgger rollouts) rebuild a loaded scene from its spec.
         self.describe()  # a scene built in code cannot travel: say so here, not in the worker
         src = self._source
-        return (MeshScene.load, (src["spec"], tuple(src["size"]), src["step"], src["max_jump"]))
+        return (MeshScene.load, (src["spec"], tuple(src["size"]), src["step"], src["max_jump"], src["flat_tolerance"]))
 
     def core_args(self) -> "_core.MeshView":
         """The scene as the servo loop takes it: a ``_core.MeshView`` built once, then reused."""
@@ -263,7 +274,8 @@ class MeshScene:
 def scene_from_mesh_description(d: dict) -> MeshScene:
     """Rebuilds a mesh scene from :meth:`MeshScene.describe`."""
     m = d["mesh"]
-    return MeshScene.load(m["spec"], tuple(m["size"]), m["step"], m["max_jump"])
+    # Datasets written before flat cells merged (no "flat_tolerance") rebuild their own mesh.
+    return MeshScene.load(m["spec"], tuple(m["size"]), m["step"], m["max_jump"], m.get("flat_tolerance", 0.0))
 
 
 def is_mesh_spec(spec: str) -> bool:
@@ -276,36 +288,6 @@ def _size(size: int | tuple[int, int]) -> tuple[int, int]:
     if int(h) < 1 or int(w) < 1:
         raise ValueError(f"size must be ≥ 1 px per side, got {size}")
     return int(h), int(w)
-
-
-def grid_mesh(depth: np.ndarray, K: np.ndarray, step: int, max_jump: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(positions N×3, texcoords N×2, triangles M×3 uint32)`` of a depth map's grid (every
-    ``step``-th pixel, the last row and column included), camera frame; a cell's two triangles
-    are kept where their three depths are known and within ``1 + max_jump`` of each other."""
-    h, w = depth.shape
-    us, vs = _grid(w, step), _grid(h, step)
-    uu, vv = np.meshgrid(us, vs)
-    z = depth[np.ix_(vs, us)]
-    rays = np.stack([uu, vv, np.ones_like(uu)], -1).astype(np.float64) @ np.linalg.inv(K).T
-    points = rays * z[..., None]
-    ids = np.arange(z.size).reshape(z.shape)
-    a, b, c, d = ids[:-1, :-1], ids[:-1, 1:], ids[1:, :-1], ids[1:, 1:]
-    tris = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([b, d, c], -1).reshape(-1, 3)])
-    zt = z.reshape(-1)[tris]
-    with np.errstate(invalid="ignore"):
-        keep = np.isfinite(zt).all(1) & (zt.min(1) > 0) & (zt.max(1) <= zt.min(1) * (1 + max_jump))
-    tris = tris[keep]
-    if len(tris) == 0:
-        raise ValueError("the depth map gives no triangle: every grid cell has unknown depth or a jump above max_jump")
-    # Only vertices some triangle uses: unknown depths never reach the renderer.
-    used, inverse = np.unique(tris, return_inverse=True)
-    texcoords = np.stack([uu.reshape(-1), vv.reshape(-1)], -1).astype(np.float64)
-    return (np.ascontiguousarray(points.reshape(-1, 3)[used]), np.ascontiguousarray(texcoords[used]),
-            inverse.reshape(-1, 3).astype(np.uint32))
-
-
-def _grid(n: int, step: int) -> np.ndarray:
-    return np.unique(np.r_[np.arange(0, n, step), n - 1])
 
 
 @dataclass(frozen=True)
@@ -343,8 +325,11 @@ def motorcycle_capture() -> StereoCapture:
     return StereoCapture(left, right, depth, K_left, K_right, right_pose)
 
 
-def motorcycle(step: int = 1, max_jump: float = DEFAULT_MAX_JUMP) -> tuple[MeshScene, StereoCapture]:
+def motorcycle(step: int = 1, max_jump: float = DEFAULT_MAX_JUMP,
+               flat_tolerance: float = DEFAULT_FLAT_TOLERANCE) -> tuple[MeshScene, StereoCapture]:
     """``rgbd:motorcycle``: the left view of :func:`motorcycle_capture` as a mesh scene (every
     ``step``-th pixel a vertex), with the capture it was built from."""
     cap = motorcycle_capture()
-    return MeshScene.from_rgbd(MOTORCYCLE_SPEC, cap.left, cap.depth, cap.K_left, step, max_jump), cap
+    scene = MeshScene.from_rgbd(MOTORCYCLE_SPEC, cap.left, cap.depth, cap.K_left, step, max_jump,
+                                flat_tolerance=flat_tolerance)
+    return scene, cap
