@@ -57,14 +57,8 @@ impl EnvBatch {
     fn state<'py>(&self, py: Python<'py>, b: &fusionservo_sim::env::EnvBatch) -> PyResult<Bound<'py, PyDict>> {
         let (n, h, w) = (b.len(), self.scene.view().height(), self.scene.view().width());
         let len = h * w * 3;
-        // Filled as copied (no zeroing first): the views, then the poses row-major.
-        let mut images = Vec::with_capacity(n * len);
-        for i in 0..n {
-            match b.image(i) {
-                Some(view) => images.extend_from_slice(view),
-                None => images.resize(images.len() + len, 0),
-            }
-        }
+        let mut images = vec![0u8; n * len];
+        b.write_images(&mut images).map_err(value_error)?;
         let last: Vec<_> = (0..n).map(|i| b.last(i)).collect();
         let column = |f: &dyn Fn(&fusionservo_sim::episode::StepRecord) -> f64| Array1::from_iter(last.iter().map(|r| r.map_or(0.0, f)));
         let mut poses = Vec::with_capacity(n * 16);

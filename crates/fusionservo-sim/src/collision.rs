@@ -17,6 +17,12 @@
 //!
 //! Every collider enables all active collision types: rapier's default skips kinematic–fixed and
 //! kinematic–kinematic pairs, which are the only pairs here.
+//!
+//! Before rapier, a cheap proof of clearance: each part inside a sphere-swept segment (a link's
+//! own capsule; a box's along its longest axis), exact segment distances in f64 between the
+//! tested pairs and heights above the table top. When every bound clears the margin by
+//! [`BOUND_SLACK`], no pair can be reported and rapier is skipped; otherwise it decides, as
+//! before. The servo loop's arm is far from every contact on almost every step.
 
 use crate::ur5::{joint_frames, link_transform};
 use fusionservo_core::se3::{check_rigid, rotation, translation};
@@ -51,6 +57,9 @@ const SKIPPED_PAIRS: [(usize, usize); 12] =
 const TABLE_HALF_SIDE: f64 = 5.0;
 /// Half-thickness of the table box (m).
 const TABLE_HALF_THICKNESS: f64 = 0.5;
+/// Clearance beyond the margin (m) the bounds must show before rapier is skipped: far above the
+/// rounding of rapier's f32 shapes at the arm's scale (≈ 1e-7 m).
+const BOUND_SLACK: f64 = 1e-4;
 
 /// Geometry of the collision world, in metres, in the UR5 base frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -149,9 +158,68 @@ fn groups(part: usize) -> InteractionGroups {
     )
 }
 
+/// A part inside a sphere-swept segment `a–b` of `radius`, fixed in link frame `frame`.
+#[derive(Debug, Clone, Copy)]
+struct Bound {
+    part: usize,
+    frame: usize,
+    a: Vec3,
+    b: Vec3,
+    radius: f64,
+}
+
+impl Bound {
+    /// The sphere-swept segment along the longest axis of a box (centre and axes `pose`), which
+    /// contains it: a box point is at most the other two half-extents' norm from that axis.
+    fn of_box(part: usize, pose: &Mat4, half: &Vec3) -> Self {
+        let k = half.imax();
+        let axis = rotation(pose).column(k).into_owned() * half[k];
+        let c = translation(pose);
+        let radius = (0..3).filter(|&j| j != k).map(|j| half[j] * half[j]).sum::<f64>().sqrt();
+        Bound { part, frame: 6, a: c - axis, b: c + axis, radius }
+    }
+}
+
+/// Distance between the segments `p1–q1` and `p2–q2` (Ericson, *Real-Time Collision Detection*,
+/// §5.1.9: the closest points' parameters, clamped to the segments).
+fn segment_distance(p1: &Vec3, q1: &Vec3, p2: &Vec3, q2: &Vec3) -> f64 {
+    let (d1, d2, r) = (q1 - p1, q2 - p2, p1 - p2);
+    let (a, e, f) = (d1.dot(&d1), d2.dot(&d2), d2.dot(&r));
+    let tiny = 1e-18;
+    let (s, t) = if a <= tiny && e <= tiny {
+        (0.0, 0.0)
+    } else if a <= tiny {
+        (0.0, (f / e).clamp(0.0, 1.0))
+    } else {
+        let c = d1.dot(&r);
+        if e <= tiny {
+            ((-c / a).clamp(0.0, 1.0), 0.0)
+        } else {
+            let b = d1.dot(&d2);
+            let denom = a * e - b * b;
+            let s = if denom > 0.0 { ((b * f - c * e) / denom).clamp(0.0, 1.0) } else { 0.0 };
+            let t = (b * s + f) / e;
+            if t < 0.0 {
+                ((-c / a).clamp(0.0, 1.0), 0.0)
+            } else if t > 1.0 {
+                (((b - c) / a).clamp(0.0, 1.0), 1.0)
+            } else {
+                (s, t)
+            }
+        }
+    };
+    ((p1 + d1 * s) - (p2 + d2 * t)).norm()
+}
+
 /// The UR5, its camera and the table in a rapier world, posed by joint positions.
 pub struct CollisionWorld {
     margin: f64,
+    /// Every part but the table, bounded; the pairs of `bounds` tested, and the bounds tested
+    /// against the table top at `table_top`.
+    bounds: Vec<Bound>,
+    pairs: Vec<(usize, usize)>,
+    on_table: Vec<usize>,
+    table_top: f64,
     bodies: RigidBodySet,
     colliders: ColliderSet,
     links: [RigidBodyHandle; 6],
@@ -219,8 +287,29 @@ impl CollisionWorld {
             colliders.insert_with_parent(collider(shape, HELD, to_pose(&held.pose)), links[5], &mut bodies);
         }
 
+        let mut bounds: Vec<Bound> = (0..6)
+            .map(|i| {
+                let a = translation(&fusionservo_core::se3::inverse(&link_transform(i, 0.0)));
+                Bound { part: i + 1, frame: i + 1, a, b: Vec3::zeros(), radius: config.link_radii[i] }
+            })
+            .collect();
+        bounds.push(Bound::of_box(CAMERA, &(hand_eye * box_centre), &config.camera_half_extents));
+        if let Some(held) = &config.held {
+            bounds.push(Bound::of_box(HELD, &held.pose, &held.half_extents));
+        }
+        let tested = |a: usize, b: usize| !SKIPPED_PAIRS.contains(&(a.min(b), a.max(b)));
+        let pairs = (0..bounds.len())
+            .flat_map(|i| (i + 1..bounds.len()).map(move |j| (i, j)))
+            .filter(|&(i, j)| tested(bounds[i].part, bounds[j].part))
+            .collect();
+        let on_table = (0..bounds.len()).filter(|&i| tested(TABLE, bounds[i].part)).collect();
+
         Ok(Self {
             margin: config.margin,
+            bounds,
+            pairs,
+            on_table,
+            table_top: config.table_height,
             bodies,
             colliders,
             links,
@@ -231,9 +320,9 @@ impl CollisionWorld {
         })
     }
 
-    /// Poses the arm at `q` and runs rapier's broad and narrow phases.
-    fn update(&mut self, q: &[f64; 6]) {
-        let frames = joint_frames(q);
+    /// Poses the arm at the link frames `frames` ([`joint_frames`]) and runs rapier's broad and
+    /// narrow phases.
+    fn update(&mut self, frames: &[Mat4; 7]) {
         for (handle, frame) in self.links.iter().zip(&frames[1..]) {
             if let Some(body) = self.bodies.get_mut(*handle) {
                 body.set_position(to_pose(frame), false);
@@ -249,6 +338,29 @@ impl CollisionWorld {
             &(),
             &(),
         );
+    }
+
+    /// Whether the bounds prove every tested pair at least the margin (plus [`BOUND_SLACK`])
+    /// apart at the link frames `frames`: then rapier could report no pair.
+    fn clear_by_bounds(&self, frames: &[Mat4; 7]) -> bool {
+        let clearance = self.margin + BOUND_SLACK;
+        let mut ends = [(Vec3::zeros(), Vec3::zeros()); PARTS];
+        for (end, bound) in ends.iter_mut().zip(&self.bounds) {
+            let (r, t) = (rotation(&frames[bound.frame]), translation(&frames[bound.frame]));
+            *end = (r * bound.a + t, r * bound.b + t);
+        }
+        // Above the table top and inside its sides, a part's distance to the slab is its height.
+        let reach = TABLE_HALF_SIDE - clearance;
+        let above = |i: usize| {
+            let ((a, b), radius) = (ends[i], self.bounds[i].radius);
+            let inside = [a, b].iter().all(|p| p.x.abs() <= reach - radius && p.y.abs() <= reach - radius);
+            inside && a.z.min(b.z) - radius - self.table_top >= clearance
+        };
+        self.on_table.iter().all(|&i| above(i))
+            && self.pairs.iter().all(|&(i, j)| {
+                let ((a1, b1), (a2, b2)) = (ends[i], ends[j]);
+                segment_distance(&a1, &b1, &a2, &b2) - self.bounds[i].radius - self.bounds[j].radius >= clearance
+            })
     }
 
     /// Part index of a collider (every collider of the world carries it as user data).
@@ -270,8 +382,8 @@ impl CollisionWorld {
     /// collision types) pick the candidate pairs; parry's exact distance decides, because rapier's
     /// contact manifolds measure the gap along the contact normal, which can be short by a few
     /// tenths of a millimetre.
-    fn colliding_pairs(&mut self, q: &[f64; 6]) -> Vec<(usize, usize)> {
-        self.update(q);
+    fn colliding_pairs(&mut self, frames: &[Mat4; 7]) -> Vec<(usize, usize)> {
+        self.update(frames);
         let mut pairs: Vec<(usize, usize)> = self
             .narrow_phase
             .contact_pairs()
@@ -289,10 +401,18 @@ impl CollisionWorld {
     /// "link 4 (wrist 1) hits the table", or None if every tested pair is at least the margin
     /// apart. Non-finite joints cannot be placed and are reported as a collision.
     pub fn check(&mut self, q: &[f64; 6]) -> Option<String> {
+        self.check_frames(q, &joint_frames(q))
+    }
+
+    /// [`Self::check`] with the link frames of `q` already computed ([`joint_frames`]).
+    pub fn check_frames(&mut self, q: &[f64; 6], frames: &[Mat4; 7]) -> Option<String> {
         if q.iter().any(|x| !x.is_finite()) {
             return Some(format!("cannot place the arm at non-finite joint positions {q:?}"));
         }
-        self.colliding_pairs(q)
+        if self.clear_by_bounds(frames) {
+            return None;
+        }
+        self.colliding_pairs(frames)
             .first()
             .map(|&(proximal, distal)| format!("{} hits {}", PART_NAMES[distal], PART_NAMES[proximal]))
     }
@@ -331,7 +451,7 @@ mod tests {
         let mut w = world();
         let msg = w.check(&FOLDED).expect("the folded arm collides with itself");
         assert_eq!(msg, "link 3 (forearm) hits link 1 (shoulder)");
-        assert!(w.colliding_pairs(&FOLDED).iter().all(|&(a, _)| a != TABLE), "{:?}", w.colliding_pairs(&FOLDED));
+        assert!(w.colliding_pairs(&joint_frames(&FOLDED)).iter().all(|&(a, _)| a != TABLE), "{:?}", w.colliding_pairs(&joint_frames(&FOLDED)));
     }
 
     #[test]
@@ -394,7 +514,7 @@ mod tests {
         assert!(msg.starts_with("the held object hits link"), "{msg}");
         // Through the table, and around the gripper: neither is a collision of the held object.
         let mut deep = holding(Vec3::new(0.0, 0.0, 0.05), Vec3::new(0.04, 0.04, 0.04));
-        let pairs = deep.colliding_pairs(&WRIST_IN_TABLE);
+        let pairs = deep.colliding_pairs(&joint_frames(&WRIST_IN_TABLE));
         assert!(part_distance(&deep, TABLE, HELD).unwrap() < 1e-6, "the box is in the table");
         assert!(!pairs.contains(&(TABLE, HELD)) && !pairs.contains(&(6, HELD)) && !pairs.contains(&(CAMERA, HELD)), "{pairs:?}");
         let bad = CollisionConfig {
@@ -404,13 +524,74 @@ mod tests {
         assert!(CollisionWorld::new(&bad, &default_hand_eye()).unwrap_err().contains("held box half-extents"));
     }
 
+    #[test]
+    fn the_bounds_skip_rapier_at_home_and_never_at_a_contact() {
+        let w = world();
+        assert!(w.clear_by_bounds(&joint_frames(&HOME)));
+        assert!(!w.clear_by_bounds(&joint_frames(&WRIST_IN_TABLE)) && !w.clear_by_bounds(&joint_frames(&FOLDED)));
+    }
+
+    #[test]
+    fn segment_distance_of_known_cases() {
+        let v = Vec3::new;
+        // Crossing at right angles 0.3 apart; parallel and overlapping; end to end along a line; a point.
+        assert!((segment_distance(&v(-1., 0., 0.), &v(1., 0., 0.), &v(0., -1., 0.3), &v(0., 1., 0.3)) - 0.3).abs() < 1e-15);
+        assert!((segment_distance(&v(0., 0., 0.), &v(2., 0., 0.), &v(1., 0.5, 0.), &v(3., 0.5, 0.)) - 0.5).abs() < 1e-15);
+        assert!((segment_distance(&v(0., 0., 0.), &v(1., 0., 0.), &v(1.5, 0., 0.), &v(2., 0., 0.)) - 0.5).abs() < 1e-15);
+        assert!((segment_distance(&v(0., 0., 1.), &v(0., 0., 1.), &v(-1., 0., 0.), &v(1., 0., 0.)) - 1.0).abs() < 1e-15);
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(200))]
 
         #[test]
+        fn segment_distance_is_the_sampled_minimum(p in proptest::array::uniform12(-1.0f64..1.0)) {
+            let v = |k: usize| Vec3::new(p[k], p[k + 1], p[k + 2]);
+            let (p1, q1, p2, q2) = (v(0), v(3), v(6), v(9));
+            let d = segment_distance(&p1, &q1, &p2, &q2);
+            let n = 200;
+            let sampled = (0..=n)
+                .flat_map(|i| (0..=n).map(move |j| (i as f64 / n as f64, j as f64 / n as f64)))
+                .map(|(s, t)| ((p1 + (q1 - p1) * s) - (p2 + (q2 - p2) * t)).norm())
+                .fold(f64::INFINITY, f64::min);
+            // Never above the true minimum; the grid's minimum is within its spacing of it.
+            prop_assert!(d <= sampled + 1e-12 && sampled - d <= 2.0 * 2.0 * 3f64.sqrt() / n as f64, "{} against {}", d, sampled);
+        }
+
+        #[test]
+        fn a_box_bound_contains_the_box(p in proptest::array::uniform6(-1.0f64..1.0), h in proptest::array::uniform3(0.01f64..0.2)) {
+            let pose = fusionservo_core::se3::pose_to_matrix(&fusionservo_core::Vec6::from_column_slice(&p));
+            let half = Vec3::new(h[0], h[1], h[2]);
+            let b = Bound::of_box(CAMERA, &pose, &half);
+            for corner in 0..8 {
+                let local = Vec3::new(
+                    if corner & 1 == 0 { -h[0] } else { h[0] },
+                    if corner & 2 == 0 { -h[1] } else { h[1] },
+                    if corner & 4 == 0 { -h[2] } else { h[2] },
+                );
+                let x = rotation(&pose) * local + translation(&pose);
+                prop_assert!(segment_distance(&x, &x, &b.a, &b.b) <= b.radius * (1.0 + 1e-12));
+            }
+        }
+
+        #[test]
+        fn a_pose_the_bounds_clear_has_no_pair_within_the_margin(
+            qs in proptest::collection::vec(proptest::array::uniform6(-PI..PI), 4)
+        ) {
+            for mut w in [world(), holding(Vec3::new(0.0, 0.0, 0.15), Vec3::new(0.05, 0.03, 0.1))] {
+                for q in &qs {
+                    let frames = joint_frames(q);
+                    if w.clear_by_bounds(&frames) {
+                        prop_assert!(w.colliding_pairs(&frames).is_empty(), "{:?}", w.colliding_pairs(&frames));
+                    }
+                }
+            }
+        }
+
+        #[test]
         fn adjacent_links_never_report(q in proptest::array::uniform6(-PI..PI)) {
             let mut w = world();
-            for (a, b) in w.colliding_pairs(&q) {
+            for (a, b) in w.colliding_pairs(&joint_frames(&q)) {
                 prop_assert!(!SKIPPED_PAIRS.contains(&(a, b)), "skipped pair ({a}, {b}) reported");
             }
         }
@@ -423,7 +604,7 @@ mod tests {
             let mut w = holding(Vec3::new(0.0, 0.0, 0.15), Vec3::new(0.05, 0.03, 0.1));
             let margin = CollisionConfig::default().margin;
             for q in &qs {
-                let reported = w.colliding_pairs(q);
+                let reported = w.colliding_pairs(&joint_frames(q));
                 for a in 0..PARTS {
                     for b in a + 1..PARTS {
                         if !SKIPPED_PAIRS.contains(&(a, b)) {

@@ -238,24 +238,18 @@ impl EnvBatch {
         }
     }
 
-    /// Episode `i`'s current view (`height·width·3`), or None before its first reset.
-    pub fn image(&self, i: usize) -> Option<&[u8]> {
-        self.slots.get(i)?.as_ref().map(|s| s.state.image())
-    }
-
-    /// Copies every episode's current view into `out` (`n·height·width·3`, episode-major); an
-    /// episode never reset gets zeros.
+    /// Copies every episode's current view into `out` (`n·height·width·3`, episode-major), on
+    /// every core (64 views of 64×64 are 786 KB per step); an episode never reset gets zeros.
     pub fn write_images(&self, out: &mut [u8]) -> Result<(), String> {
         let len = self.goal.image.len();
         if out.len() != len * self.len() {
             return Err(format!("image buffer holds {} bytes, expected {}", out.len(), len * self.len()));
         }
-        for (chunk, slot) in out.chunks_exact_mut(len).zip(&self.slots) {
-            match slot {
-                Some(s) => chunk.copy_from_slice(s.state.image()),
-                None => chunk.fill(0),
-            }
-        }
+        let views: Vec<Option<&[u8]>> = self.slots.iter().map(|s| s.as_ref().map(|s| s.state.image())).collect();
+        out.par_chunks_exact_mut(len.max(1)).zip(views).for_each(|(chunk, view)| match view {
+            Some(v) => chunk.copy_from_slice(v),
+            None => chunk.fill(0),
+        });
         Ok(())
     }
 }

@@ -2,7 +2,7 @@
 //! twist — a ViSP-style free-flying camera, or a kinematic UR5 with the camera on its flange.
 
 use crate::collision::{CollisionConfig, CollisionWorld};
-use crate::ur5::{dls, ik_seeds, inverse_solutions, jacobian_of_frames, joint_frames, manipulability, IkOptions};
+use crate::ur5::{dls, inverse_solutions, seeds_for, jacobian_of_frames, joint_frames, manipulability, IkOptions};
 use fusionservo_core::se3::{check_rigid, integrate_twist, inverse, rotation, translation};
 use fusionservo_core::{Mat4, Vec3, Vec6};
 use serde::{Deserialize, Serialize};
@@ -233,6 +233,8 @@ impl Ur5Config {
 pub struct Ur5Arm {
     config: Ur5Config,
     q: [f64; 6],
+    /// [`joint_frames`] of `q`, kept for the next step's Jacobian.
+    frames: [Mat4; 7],
     w_t_c: Mat4,
     world: CollisionWorld,
 }
@@ -245,7 +247,7 @@ impl Ur5Arm {
         check_rigid(w_t_c).map_err(|e| format!("camera pose: {e}"))?;
         let target = inverse(&config.base) * w_t_c * inverse(&config.hand_eye);
         let mut world = CollisionWorld::new(&config.collision, &config.hand_eye)?;
-        let solutions = inverse_solutions(&target, &ik_seeds(), &IkOptions::default());
+        let solutions = inverse_solutions(&target, &seeds_for(&target), &IkOptions::default());
         let mut rejected = Vec::new();
         for q in &solutions {
             let Some(q) = config.fit_to_limits(q) else {
@@ -291,8 +293,9 @@ impl Ur5Arm {
     }
 
     fn assemble(config: Ur5Config, q: [f64; 6], world: CollisionWorld) -> Self {
-        let w_t_c = Self::camera_of(&config, &joint_frames(&q)[6]);
-        Self { config, q, w_t_c, world }
+        let frames = joint_frames(&q);
+        let w_t_c = Self::camera_of(&config, &frames[6]);
+        Self { config, q, frames, w_t_c, world }
     }
 
     /// `wTc = wTbase · baseTflange · flangeTcamera`.
@@ -320,14 +323,14 @@ impl Ur5Arm {
     /// camera origin to the flange origin by `v_f = v_c + ω × (p_f − p_c)`), then DLS, then the
     /// whole vector is scaled down to the speed limit.
     fn joint_rates(&self, twist: &Vec6) -> Vec6 {
-        let frames = joint_frames(&self.q);
+        let frames = &self.frames;
         let b_t_f = frames[6];
         let b_t_c = b_t_f * self.config.hand_eye;
         let r = rotation(&b_t_c);
         let w = r * Vec3::new(twist[3], twist[4], twist[5]);
         let v_c = r * Vec3::new(twist[0], twist[1], twist[2]);
         let v_f = v_c + w.cross(&(translation(&b_t_f) - translation(&b_t_c)));
-        let qd = dls(&jacobian_of_frames(&frames), &Vec6::new(v_f.x, v_f.y, v_f.z, w.x, w.y, w.z), self.config.damping);
+        let qd = dls(&jacobian_of_frames(frames), &Vec6::new(v_f.x, v_f.y, v_f.z, w.x, w.y, w.z), self.config.damping);
         let fastest = qd.amax();
         if fastest > self.config.joint_speed_max {
             qd * (self.config.joint_speed_max / fastest)
@@ -356,10 +359,12 @@ impl Robot for Ur5Arm {
         if let Some(v) = self.config.limit_violation(&next) {
             return Err(RobotStop::JointLimit(format!("step refused: {v}")));
         }
-        if let Some(hit) = self.world.check(&next) {
+        // One forward kinematics of `q'` for the collision check, the manipulability and the camera.
+        let frames = joint_frames(&next);
+        if let Some(hit) = self.world.check_frames(&next, &frames) {
             return Err(RobotStop::Collision(format!("step refused: {hit}")));
         }
-        let m = manipulability(&next);
+        let m = jacobian_of_frames(&frames).determinant().abs(); // `manipulability(&next)`
         if m < self.config.min_manipulability {
             return Err(RobotStop::Singularity(format!(
                 "step refused: manipulability would fall to {m:.3e}, below the floor {:.1e}",
@@ -367,7 +372,8 @@ impl Robot for Ur5Arm {
             )));
         }
         self.q = next;
-        self.w_t_c = Self::camera_of(&self.config, &joint_frames(&next)[6]);
+        self.frames = frames;
+        self.w_t_c = Self::camera_of(&self.config, &frames[6]);
         Ok(Some(qd))
     }
 }

@@ -11,7 +11,7 @@
 
 use crate::collision::{CollisionConfig, CollisionWorld};
 use crate::robot::default_hand_eye;
-use crate::ur5::{dls, ik_seeds, inverse_solutions, jacobian_of_frames, joint_frames, manipulability, IkOptions};
+use crate::ur5::{dls, inverse_solutions, seeds_for, jacobian_of_frames, joint_frames, manipulability, IkOptions};
 use fusionservo_core::se3::{check_rigid, inverse, log, rotation, translation};
 use fusionservo_core::{so3, Mat4, Vec3, Vec6};
 use std::f64::consts::{PI, TAU};
@@ -283,7 +283,7 @@ fn check_targets(targets: &[Mat4], config: &TrackingConfig) -> Result<(), String
 pub fn track(targets: &[Mat4], config: &TrackingConfig) -> Result<Tracked, String> {
     check_targets(targets, config)?;
     let mut world = CollisionWorld::new(&config.collision, &config.hand_eye)?;
-    let starts = inverse_solutions(&targets[0], &ik_seeds(), &IkOptions::default());
+    let starts = inverse_solutions(&targets[0], &seeds_for(&targets[0]), &IkOptions::default());
     let mut rejected = Vec::new();
     let mut best: Option<Tracked> = None;
     for q in starts.iter() {

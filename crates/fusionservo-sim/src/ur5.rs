@@ -1,6 +1,6 @@
 //! UR5 (CB3) kinematics with the standard Denavit–Hartenberg parameters of
 //! `shared/CONVENTIONS.md`: forward kinematics, the geometric Jacobian, manipulability, damped
-//! least-squares rates and a numerical inverse kinematics.
+//! least-squares rates and the inverse kinematics (closed-form seeds, polished by Newton steps).
 //!
 //! Standard DH (Spong, Hutchinson & Vidyasagar, *Robot Modeling and Control*, §3.2): link `i`
 //! is `A_i = Rz(q_i)·Tz(d_i)·Tx(a_i)·Rx(α_i)`, and `0T6 = A_1 ⋯ A_6` maps flange coordinates to
@@ -9,6 +9,7 @@
 use fusionservo_core::se3::{inverse as se3_inverse, log, rotation, translation};
 use fusionservo_core::{so3, Mat4, Mat6, Vec3, Vec6};
 use nalgebra::SVD;
+use rayon::prelude::*;
 use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, PI};
 
 /// DH link offsets `d_i` (m), CONVENTIONS "UR5 (CB3), standard DH".
@@ -18,11 +19,16 @@ pub const DH_A: [f64; 6] = [0.0, -0.425, -0.39225, 0.0, 0.0, 0.0];
 /// DH link twists `α_i` (rad).
 pub const DH_ALPHA: [f64; 6] = [FRAC_PI_2, 0.0, 0.0, FRAC_PI_2, -FRAC_PI_2, 0.0];
 
+/// `(sin α_i, cos α_i)` of [`DH_ALPHA`], as `f64::sin_cos` gives them (tested): a link
+/// transform needs only its joint's sine and cosine.
+const DH_ALPHA_SIN_COS: [(f64, f64); 6] =
+    [(1.0, 6.123233995736766e-17), (0.0, 1.0), (0.0, 1.0), (1.0, 6.123233995736766e-17), (-1.0, 6.123233995736766e-17), (0.0, 1.0)];
+
 /// The standard-DH link transform `(i−1)T(i) = Rz(q)·Tz(d_i)·Tx(a_i)·Rx(α_i)` of link `i ∈ 1..=6`
 /// (index `i − 1` into the tables).
 pub fn link_transform(index: usize, q: f64) -> Mat4 {
     let (st, ct) = q.sin_cos();
-    let (sa, ca) = DH_ALPHA[index].sin_cos();
+    let (sa, ca) = DH_ALPHA_SIN_COS[index];
     let (a, d) = (DH_A[index], DH_D[index]);
     Mat4::new(
         ct, -st * ca, st * sa, a * ct, //
@@ -162,6 +168,67 @@ pub fn ik_seeds() -> Vec<[f64; 6]> {
     seeds
 }
 
+/// The closed-form inverse kinematics of the UR5's DH chain (Hawkins, "Analytic Inverse
+/// Kinematics for the Universal Robots UR-5/UR-10 Arms", 2013): up to eight configurations
+/// (shoulder left/right, wrist up/down, elbow up/down) for the base→flange pose `target`, as
+/// seeds for [`inverse_solutions`], whose Newton steps polish each to the tolerance. Branches
+/// that do not exist (the wrist centre inside the shoulder's `d4` cylinder, an arm too short, a
+/// wrist singularity where `θ6` is undetermined) are left out; unreachable targets give none.
+pub fn analytic_seeds(target: &Mat4) -> Vec<[f64; 6]> {
+    let (a2, a3, d4, d6) = (DH_A[1], DH_A[2], DH_D[3], DH_D[5]);
+    let (r, z, p) = (rotation(target), target.column(2).xyz(), target.column(3).xyz());
+    // The wrist centre (frame 5's origin) lies d6 behind the flange along its z axis.
+    let p5 = p - z * d6;
+    let reach = p5.x.hypot(p5.y);
+    if reach.is_nan() || reach <= d4.abs() {
+        return Vec::new();
+    }
+    let mut seeds = Vec::with_capacity(8);
+    let (psi, phi) = (p5.y.atan2(p5.x), (d4 / reach).acos());
+    for q1 in [psi + phi + FRAC_PI_2, psi - phi + FRAC_PI_2] {
+        let (s1, c1) = q1.sin_cos();
+        let c5 = (p.x * s1 - p.y * c1 - d4) / d6;
+        if c5.abs() > 1.0 {
+            continue;
+        }
+        for q5 in [c5.acos(), -c5.acos()] {
+            let s5 = q5.sin();
+            if s5.abs() < 1e-9 {
+                continue; // θ6 undetermined: the numerical seeds cover it
+            }
+            // The base's x and y axes seen from the flange: rows 0 and 1 of the flange's rotation.
+            let q6 = ((-r[(0, 1)] * s1 + r[(1, 1)] * c1) / s5).atan2((r[(0, 0)] * s1 - r[(1, 0)] * c1) / s5);
+            // The shoulder–elbow–wrist plane: frame 1 to frame 4, then the planar 2R arm.
+            let t14 = se3_inverse(&link_transform(0, q1)) * target * se3_inverse(&(link_transform(4, q5) * link_transform(5, q6)));
+            let p13 = t14 * nalgebra::Vector4::new(0.0, -d4, 0.0, 1.0);
+            let (px, py) = (p13.x, p13.y);
+            let l2 = px * px + py * py;
+            let c3 = (l2 - a2 * a2 - a3 * a3) / (2.0 * a2 * a3);
+            if c3.abs() > 1.0 {
+                continue;
+            }
+            for q3 in [c3.acos(), -c3.acos()] {
+                let q2 = -py.atan2(-px) + (a3 * q3.sin() / l2.sqrt()).asin();
+                let t34 = se3_inverse(&(link_transform(1, q2) * link_transform(2, q3))) * t14;
+                let q4 = t34[(1, 0)].atan2(t34[(0, 0)]);
+                seeds.push([q1, q2, q3, q4, q5, q6].map(wrap_angle));
+            }
+        }
+    }
+    seeds
+}
+
+/// The seeds for `target`: its [`analytic_seeds`], or [`ik_seeds`] where the closed form gives
+/// none.
+pub fn seeds_for(target: &Mat4) -> Vec<[f64; 6]> {
+    let seeds = analytic_seeds(target);
+    if seeds.is_empty() {
+        ik_seeds()
+    } else {
+        seeds
+    }
+}
+
 /// Position error (m) and rotation angle (rad) between `t` and `target`.
 fn pose_errors(t: &Mat4, target: &Mat4) -> (f64, f64) {
     let dp = (translation(t) - translation(target)).norm();
@@ -208,12 +275,12 @@ fn same_configuration(a: &[f64; 6], b: &[f64; 6]) -> bool {
 /// All distinct configurations, joints wrapped into (−π, π], that the Newton iterations reach
 /// from `seeds` for the base→flange pose `target_base_t_flange`, best manipulability first.
 pub fn inverse_solutions(target_base_t_flange: &Mat4, seeds: &[[f64; 6]], options: &IkOptions) -> Vec<[f64; 6]> {
+    // Seeds in parallel, their solutions kept in seed order: the same result on any thread count.
+    let solved: Vec<Option<[f64; 6]>> = seeds.par_iter().map(|seed| solve_from(target_base_t_flange, seed, options)).collect();
     let mut found: Vec<([f64; 6], f64)> = Vec::new();
-    for seed in seeds {
-        if let Some(q) = solve_from(target_base_t_flange, seed, options) {
-            if !found.iter().any(|(p, _)| same_configuration(p, &q)) {
-                found.push((q, manipulability(&q)));
-            }
+    for q in solved.into_iter().flatten() {
+        if !found.iter().any(|(p, _)| same_configuration(p, &q)) {
+            found.push((q, manipulability(&q)));
         }
     }
     found.sort_by(|a, b| b.1.total_cmp(&a.1));
@@ -250,6 +317,14 @@ mod tests {
 
     fn joints() -> impl Strategy<Value = [f64; 6]> {
         proptest::array::uniform6(-PI..PI)
+    }
+
+    #[test]
+    fn the_twist_table_is_the_sine_and_cosine_of_the_twists() {
+        for (alpha, (s, c)) in DH_ALPHA.iter().zip(DH_ALPHA_SIN_COS) {
+            let (s0, c0) = alpha.sin_cos();
+            assert_eq!((s.to_bits(), c.to_bits()), (s0.to_bits(), c0.to_bits()), "α = {alpha}");
+        }
     }
 
     #[test]
@@ -302,6 +377,19 @@ mod tests {
 
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(200))]
+
+        #[test]
+        fn analytic_seeds_reach_the_pose_and_include_the_configuration(q in joints()) {
+            let target = forward(&q);
+            let seeds = analytic_seeds(&target);
+            prop_assume!(manipulability(&q) > 1e-3);
+            prop_assert!(!seeds.is_empty());
+            for s in &seeds {
+                let (dp, dr) = pose_errors(&forward(s), &target);
+                prop_assert!(dp < 1e-9 && dr < 1e-9, "seed {:?} of {:?}: {} m, {} rad", s, q, dp, dr);
+            }
+            prop_assert!(seeds.iter().any(|s| s.iter().zip(&q).all(|(a, b)| wrap_angle(a - b).abs() < 1e-6)), "{:?} not in {:?}", q, seeds);
+        }
 
         #[test]
         fn jacobian_matches_finite_differences(q in joints()) {

@@ -17,7 +17,9 @@ from .batch import EpisodeBatch, check_actions, info_of
 
 class ServoVectorEnv(VectorEnv):
     """``num_envs`` servo episodes; the other arguments are :class:`fusionservo.envs.servo_env.ServoEnv`'s.
-    ``infos`` hold every key of ``ServoEnv``'s ``info`` as an array over the episodes."""
+    ``infos`` hold every key of ``ServoEnv``'s ``info`` as an array over the episodes. The
+    observation's ``current`` is a new array each call; its ``desired`` is one read-only array
+    shared by every call (the desired views never change): copy it to write into it."""
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
@@ -30,12 +32,14 @@ class ServoVectorEnv(VectorEnv):
         self.single_action_space = self.episodes.action_space()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self._desired = np.broadcast_to(self.episodes.desired_image, (self.num_envs, *self.episodes.desired_image.shape))
+        # One read-only array for every call: the desired views never change, so none is copied per step.
+        self._desired = np.ascontiguousarray(np.broadcast_to(self.episodes.desired_image, (self.num_envs, *self.episodes.desired_image.shape)))
+        self._desired.flags.writeable = False
         self._rngs = [seeding.np_random()[0] for _ in range(self.num_envs)]
         self._autoreset = np.zeros(self.num_envs, bool)
 
     def _observation(self, d: dict) -> dict:
-        return {"current": d["image"], "desired": self._desired.copy()}  # fresh arrays each call
+        return {"current": d["image"], "desired": self._desired}  # "current" fresh each call
 
     def _infos(self, d: dict) -> dict:
         info = info_of(d, slice(None))
