@@ -9,7 +9,6 @@
 use fusionservo_core::se3::{inverse as se3_inverse, log, rotation, translation};
 use fusionservo_core::{so3, Mat4, Mat6, Vec3, Vec6};
 use nalgebra::SVD;
-use rayon::prelude::*;
 use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, PI};
 
 /// DH link offsets `d_i` (m), CONVENTIONS "UR5 (CB3), standard DH".
@@ -275,10 +274,8 @@ fn same_configuration(a: &[f64; 6], b: &[f64; 6]) -> bool {
 /// All distinct configurations, joints wrapped into (−π, π], that the Newton iterations reach
 /// from `seeds` for the base→flange pose `target_base_t_flange`, best manipulability first.
 pub fn inverse_solutions(target_base_t_flange: &Mat4, seeds: &[[f64; 6]], options: &IkOptions) -> Vec<[f64; 6]> {
-    // Seeds in parallel, their solutions kept in seed order: the same result on any thread count.
-    let solved: Vec<Option<[f64; 6]>> = seeds.par_iter().map(|seed| solve_from(target_base_t_flange, seed, options)).collect();
     let mut found: Vec<([f64; 6], f64)> = Vec::new();
-    for q in solved.into_iter().flatten() {
+    for q in seeds.iter().filter_map(|seed| solve_from(target_base_t_flange, seed, options)) {
         if !found.iter().any(|(p, _)| same_configuration(p, &q)) {
             found.push((q, manipulability(&q)));
         }
