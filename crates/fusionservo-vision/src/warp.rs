@@ -274,6 +274,9 @@ impl<'a> Sampler<'a> {
     /// Renders a whole `out_width`-wide image into `out`, rows split across rayon's threads.
     fn render(&self, out: &mut [u8], out_width: usize) {
         let band = (PIXELS_PER_TASK / out_width).max(1);
+        if out.len() <= band * out_width * 3 {
+            return self.render_rows(out, out_width, 0); // one task: no hand-over to rayon's threads
+        }
         out.par_chunks_mut(band * out_width * 3)
             .enumerate()
             .for_each(|(b, rows)| self.render_rows(rows, out_width, b * band));
