@@ -146,6 +146,10 @@ def test_vector_env_matches_sync_vector_env_with_autoreset(scene):
             np.testing.assert_array_equal(iv[key], is_[key], err_msg=key)
     # Budget 4: truncated at steps 4 and 9, reset by steps 5 and 10 (next-step autoreset).
     assert truncations.tolist() == [2, 2, 2]
+    # The desired views are one read-only array for every call; the current views a new one each.
+    again = vec.step(actions[0])[0]
+    assert again["desired"] is ov["desired"] and not ov["desired"].flags.writeable
+    assert again["current"] is not ov["current"] and again["current"].flags.writeable
     with pytest.raises(ValueError, match=r"shape \(3, 6\)"):
         vec.step(np.zeros((2, 6)))
     with pytest.raises(ValueError, match="action 2 rejected"):

@@ -193,7 +193,7 @@ pub fn analytic_seeds(target: &Mat4) -> Vec<[f64; 6]> {
         for q5 in [c5.acos(), -c5.acos()] {
             let s5 = q5.sin();
             if s5.abs() < 1e-9 {
-                continue; // θ6 undetermined: the numerical seeds cover it
+                continue; // θ6 undetermined: a wrist singularity, below any manipulability floor
             }
             // The base's x and y axes seen from the flange: rows 0 and 1 of the flange's rotation.
             let q6 = ((-r[(0, 1)] * s1 + r[(1, 1)] * c1) / s5).atan2((r[(0, 0)] * s1 - r[(1, 0)] * c1) / s5);
