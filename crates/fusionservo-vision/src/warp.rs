@@ -459,85 +459,130 @@ mod avx2 {
             );
             let [fr, fg, fb] = s.fill.map(i32::from);
             let (fill_rg, fill_b) = (_mm256_setr_epi32(fr, fr, fg, fg, fr, fr, fg, fg), _mm256_setr_epi32(fb, fb, 0, 0, fb, fb, 0, 0));
-            let mut xv = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
-            for i in (0..n).step_by(8) {
-                let w = _mm256_add_ps(_mm256_mul_ps(m6, xv), bw);
-                let r = _mm256_div_ps(one, w);
-                let sx = _mm256_mul_ps(_mm256_add_ps(_mm256_mul_ps(m0, xv), bx), r);
-                let sy = _mm256_mul_ps(_mm256_add_ps(_mm256_mul_ps(m3, xv), by), r);
-                let inside = _mm256_and_ps(
-                    _mm256_and_ps(
-                        _mm256_cmp_ps::<_CMP_GT_OQ>(w, zero),
-                        _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(sx, lo), _mm256_cmp_ps::<_CMP_LE_OQ>(sx, hix)),
-                    ),
-                    _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(sy, lo), _mm256_cmp_ps::<_CMP_LE_OQ>(sy, hiy)),
-                );
-                let sx = _mm256_min_ps(_mm256_max_ps(sx, zero), ps(xmax));
-                let sy = _mm256_min_ps(_mm256_max_ps(sy, zero), ps(ymax));
-                let x0 = _mm256_min_ps(_mm256_cvtepi32_ps(_mm256_cvttps_epi32(sx)), x0max);
-                let y0 = _mm256_min_ps(_mm256_cvtepi32_ps(_mm256_cvttps_epi32(sy)), y0max);
-                let (fx, fy) = (_mm256_sub_ps(sx, x0), _mm256_sub_ps(sy, y0));
-                let (gx, gy) = (_mm256_sub_ps(one, fx), _mm256_sub_ps(one, fy));
-                let (gys, fys) = (_mm256_mul_ps(gy, scale), _mm256_mul_ps(fy, scale));
-                // Lane j: w_left | w_right << 16 of pixel j (each in 0..=2^14), ready for pmaddwd.
-                // (Macros rather than closures, so that everything is compiled with AVX2.)
-                macro_rules! pair {
-                    ($l:expr, $r:expr) => {
-                        _mm256_or_si256(_mm256_cvtps_epi32($l), _mm256_slli_epi32::<16>(_mm256_cvtps_epi32($r)))
-                    };
-                }
-                let top = pair!(_mm256_mul_ps(gx, gys), _mm256_mul_ps(fx, gys));
-                let bottom = pair!(_mm256_mul_ps(gx, fys), _mm256_mul_ps(fx, fys));
-                let offsets = _mm256_add_epi32(
-                    _mm256_mullo_epi32(_mm256_cvtps_epi32(x0), three),
-                    _mm256_mullo_epi32(_mm256_cvtps_epi32(y0), row),
-                );
-                if _mm256_movemask_epi8(_mm256_cmpgt_epi32(offsets, limit_v)) != 0 {
-                    // A load would pass the end of the reference: these pixels take the checked path.
-                    for x in i..(i + 8).min(n) {
+            // Where eight pixels from `xv` sample: their inside mask, weight pairs and offsets.
+            // (Macros rather than closures, so that everything is compiled with AVX2.)
+            macro_rules! locate {
+                ($xv:expr) => {{
+                    let xv = $xv;
+                    let w = _mm256_add_ps(_mm256_mul_ps(m6, xv), bw);
+                    let r = _mm256_div_ps(one, w);
+                    let sx = _mm256_mul_ps(_mm256_add_ps(_mm256_mul_ps(m0, xv), bx), r);
+                    let sy = _mm256_mul_ps(_mm256_add_ps(_mm256_mul_ps(m3, xv), by), r);
+                    let inside = _mm256_and_ps(
+                        _mm256_and_ps(
+                            _mm256_cmp_ps::<_CMP_GT_OQ>(w, zero),
+                            _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(sx, lo), _mm256_cmp_ps::<_CMP_LE_OQ>(sx, hix)),
+                        ),
+                        _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(sy, lo), _mm256_cmp_ps::<_CMP_LE_OQ>(sy, hiy)),
+                    );
+                    let sx = _mm256_min_ps(_mm256_max_ps(sx, zero), ps(xmax));
+                    let sy = _mm256_min_ps(_mm256_max_ps(sy, zero), ps(ymax));
+                    let x0 = _mm256_min_ps(_mm256_cvtepi32_ps(_mm256_cvttps_epi32(sx)), x0max);
+                    let y0 = _mm256_min_ps(_mm256_cvtepi32_ps(_mm256_cvttps_epi32(sy)), y0max);
+                    let (fx, fy) = (_mm256_sub_ps(sx, x0), _mm256_sub_ps(sy, y0));
+                    let (gx, gy) = (_mm256_sub_ps(one, fx), _mm256_sub_ps(one, fy));
+                    let (gys, fys) = (_mm256_mul_ps(gy, scale), _mm256_mul_ps(fy, scale));
+                    // Lane j: w_left | w_right << 16 of pixel j (each in 0..=2^14), ready for pmaddwd.
+                    let top = _mm256_or_si256(
+                        _mm256_cvtps_epi32(_mm256_mul_ps(gx, gys)),
+                        _mm256_slli_epi32::<16>(_mm256_cvtps_epi32(_mm256_mul_ps(fx, gys))),
+                    );
+                    let bottom = _mm256_or_si256(
+                        _mm256_cvtps_epi32(_mm256_mul_ps(gx, fys)),
+                        _mm256_slli_epi32::<16>(_mm256_cvtps_epi32(_mm256_mul_ps(fx, fys))),
+                    );
+                    let offsets = _mm256_add_epi32(
+                        _mm256_mullo_epi32(_mm256_cvtps_epi32(x0), three),
+                        _mm256_mullo_epi32(_mm256_cvtps_epi32(y0), row),
+                    );
+                    (_mm256_castps_si256(inside), top, bottom, offsets)
+                }};
+            }
+            // Each pixel's left and right neighbours in one 8-byte load per row, four per gather:
+            // [r g b r' g' b' · ·], pixels 0–3 (`lo`) and 4–7 (`hi`), two per 128-bit lane.
+            macro_rules! fetch {
+                ($offsets:expr) => {{
+                    let offsets = $offsets;
+                    let (at_lo, at_hi) = (_mm256_castsi256_si128(offsets), _mm256_extracti128_si256::<1>(offsets));
+                    (
+                        _mm256_i32gather_epi64::<1>(base, at_lo),
+                        _mm256_i32gather_epi64::<1>(base, at_hi),
+                        _mm256_i32gather_epi64::<1>(base, _mm_add_epi32(at_lo, d10)),
+                        _mm256_i32gather_epi64::<1>(base, _mm_add_epi32(at_hi, d10)),
+                    )
+                }};
+            }
+            // Lane of pixels A, B: [rA, rB, gA, gB] and [bA, bB, 0, 0] as (left, right) 16-bit
+            // pairs, each pixel's weights (and inside flag) beside them: the SSE2 kernel's sums.
+            macro_rules! sums {
+                ($t:expr, $b:expr, $w:expr, $v:expr, $mask:expr) => {{
+                    let rg = _mm256_add_epi32(
+                        _mm256_madd_epi16(_mm256_shuffle_epi8($t, rg_of), $w),
+                        _mm256_madd_epi16(_mm256_shuffle_epi8($b, rg_of), $v),
+                    );
+                    let bb = _mm256_add_epi32(
+                        _mm256_madd_epi16(_mm256_shuffle_epi8($t, b_of), $w),
+                        _mm256_madd_epi16(_mm256_shuffle_epi8($b, b_of), $v),
+                    );
+                    let rg = _mm256_min_epi32(_mm256_srli_epi32::<14>(_mm256_add_epi32(rg, half)), max);
+                    let bb = _mm256_min_epi32(_mm256_srli_epi32::<14>(_mm256_add_epi32(bb, half)), max);
+                    // [R R G G B B 0 0] in 16-bit lanes, fill where outside.
+                    _mm256_packus_epi32(_mm256_blendv_epi8(fill_rg, rg, $mask), _mm256_blendv_epi8(fill_b, bb, $mask))
+                }};
+            }
+            // The eight pixels from `i`, blended and stored.
+            macro_rules! store {
+                ($i:expr, ($inside:expr, $top:expr, $bottom:expr), $taps:expr) => {{
+                    let (inside, top, bottom) = ($inside, $top, $bottom);
+                    let (t_lo, t_hi, b_lo, b_hi) = $taps;
+                    let (w_lo, w_hi) = (_mm256_permutevar8x32_epi32(top, idx_lo), _mm256_permutevar8x32_epi32(top, idx_hi));
+                    let (v_lo, v_hi) = (_mm256_permutevar8x32_epi32(bottom, idx_lo), _mm256_permutevar8x32_epi32(bottom, idx_hi));
+                    let p_lo = sums!(t_lo, b_lo, w_lo, v_lo, _mm256_permutevar8x32_epi32(inside, idx_lo));
+                    let p_hi = sums!(t_hi, b_hi, w_hi, v_hi, _mm256_permutevar8x32_epi32(inside, idx_hi));
+                    // Bytes: lane 0 holds pixels 0, 1 | 4, 5, lane 1 pixels 2, 3 | 6, 7; reorder, then interleave.
+                    let bytes = _mm256_permutevar8x32_epi32(_mm256_packus_epi16(p_lo, p_hi), order);
+                    let packed = _mm256_shuffle_epi8(bytes, interleave);
+                    let out = line.as_mut_ptr().add(3 * $i);
+                    _mm_storeu_si128(out as *mut __m128i, _mm256_castsi256_si128(packed));
+                    _mm_storeu_si128(out.add(12) as *mut __m128i, _mm256_extracti128_si256::<1>(packed));
+                }};
+            }
+            // A block with an offset past `limit` would load past the end: the checked path.
+            macro_rules! checked {
+                ($i:expr) => {
+                    for x in $i..($i + 8).min(n) {
                         let rgb = s.locate(x as f32, b).map_or(s.fill, |t| blend(src, dx, dy, t));
                         line[3 * x..3 * x + 3].copy_from_slice(&rgb);
                     }
-                    xv = _mm256_add_ps(xv, ps(8.0));
-                    continue;
+                };
+            }
+            let beyond = |offsets: __m256i| _mm256_movemask_epi8(_mm256_cmpgt_epi32(offsets, limit_v)) != 0;
+            // Two blocks of eight at a time, their steps interleaved: one block's chain of
+            // dependent steps (a division, conversions, gathers) leaves the core mostly idle.
+            let mut xv = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+            let mut i = 0;
+            while i < n {
+                let (inside_a, top_a, bottom_a, at_a) = locate!(xv);
+                if i + 8 >= n {
+                    if beyond(at_a) {
+                        checked!(i);
+                    } else {
+                        let taps = fetch!(at_a);
+                        store!(i, (inside_a, top_a, bottom_a), taps);
+                    }
+                    break;
                 }
-                // Each pixel's left and right neighbours in one 8-byte load per row, four per gather:
-                // [r g b r' g' b' · ·], pixels 0–3 (`lo`) and 4–7 (`hi`), two per 128-bit lane.
-                let (at_lo, at_hi) = (_mm256_castsi256_si128(offsets), _mm256_extracti128_si256::<1>(offsets));
-                let t_lo = _mm256_i32gather_epi64::<1>(base, at_lo);
-                let t_hi = _mm256_i32gather_epi64::<1>(base, at_hi);
-                let b_lo = _mm256_i32gather_epi64::<1>(base, _mm_add_epi32(at_lo, d10));
-                let b_hi = _mm256_i32gather_epi64::<1>(base, _mm_add_epi32(at_hi, d10));
-                // Lane of pixels A, B: [rA, rB, gA, gB] and [bA, bB, 0, 0] as (left, right) 16-bit
-                // pairs, each pixel's weights (and inside flag) beside them: the SSE2 kernel's sums.
-                let (w_lo, w_hi) = (_mm256_permutevar8x32_epi32(top, idx_lo), _mm256_permutevar8x32_epi32(top, idx_hi));
-                let (v_lo, v_hi) = (_mm256_permutevar8x32_epi32(bottom, idx_lo), _mm256_permutevar8x32_epi32(bottom, idx_hi));
-                macro_rules! sums {
-                    ($t:expr, $b:expr, $w:expr, $v:expr, $mask:expr) => {{
-                        let rg = _mm256_add_epi32(
-                            _mm256_madd_epi16(_mm256_shuffle_epi8($t, rg_of), $w),
-                            _mm256_madd_epi16(_mm256_shuffle_epi8($b, rg_of), $v),
-                        );
-                        let bb = _mm256_add_epi32(
-                            _mm256_madd_epi16(_mm256_shuffle_epi8($t, b_of), $w),
-                            _mm256_madd_epi16(_mm256_shuffle_epi8($b, b_of), $v),
-                        );
-                        let rg = _mm256_min_epi32(_mm256_srli_epi32::<14>(_mm256_add_epi32(rg, half)), max);
-                        let bb = _mm256_min_epi32(_mm256_srli_epi32::<14>(_mm256_add_epi32(bb, half)), max);
-                        // [R R G G B B 0 0] in 16-bit lanes, fill where outside.
-                        _mm256_packus_epi32(_mm256_blendv_epi8(fill_rg, rg, $mask), _mm256_blendv_epi8(fill_b, bb, $mask))
-                    }};
+                let (inside_b, top_b, bottom_b, at_b) = locate!(_mm256_add_ps(xv, ps(8.0)));
+                if beyond(at_a) || beyond(at_b) {
+                    checked!(i);
+                    checked!(i + 8);
+                } else {
+                    let (taps_a, taps_b) = (fetch!(at_a), fetch!(at_b));
+                    store!(i, (inside_a, top_a, bottom_a), taps_a);
+                    store!(i + 8, (inside_b, top_b, bottom_b), taps_b);
                 }
-                let inside = _mm256_castps_si256(inside);
-                let p_lo = sums!(t_lo, b_lo, w_lo, v_lo, _mm256_permutevar8x32_epi32(inside, idx_lo));
-                let p_hi = sums!(t_hi, b_hi, w_hi, v_hi, _mm256_permutevar8x32_epi32(inside, idx_hi));
-                // Bytes: lane 0 holds pixels 0, 1 | 4, 5, lane 1 pixels 2, 3 | 6, 7; reorder, then interleave.
-                let bytes = _mm256_permutevar8x32_epi32(_mm256_packus_epi16(p_lo, p_hi), order);
-                let packed = _mm256_shuffle_epi8(bytes, interleave);
-                let out = line.as_mut_ptr().add(3 * i);
-                _mm_storeu_si128(out as *mut __m128i, _mm256_castsi256_si128(packed));
-                _mm_storeu_si128(out.add(12) as *mut __m128i, _mm256_extracti128_si256::<1>(packed));
-                xv = _mm256_add_ps(xv, ps(8.0));
+                xv = _mm256_add_ps(xv, ps(16.0));
+                i += 16;
             }
         }
     }
