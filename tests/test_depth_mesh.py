@@ -108,9 +108,14 @@ def test_no_cell_merges_across_unknown_depth_or_a_jump():
 
 
 def test_bad_tolerances_say_what_was_expected():
-    for bad in (-1e-3, float("nan")):
-        with pytest.raises(ValueError, match="flat_tolerance must be ≥ 0"):
+    for bad in (-1e-3, float("nan"), "0.01", None, True):
+        with pytest.raises(ValueError, match="flat_tolerance must be a number ≥ 0"):
             grid_mesh(bumpy_depth(), K, 1, 0.05, bad)
+    with pytest.raises(ValueError, match="flat_tolerance must be a number ≥ 0"):
+        MeshScene.from_rgbd("b", ramp(65, 81), bumpy_depth(), K, flat_tolerance="fine")
+    # A depth map of one row has no cell to merge, and says so as the plain grid does.
+    with pytest.raises(ValueError, match="no triangle"):
+        grid_mesh(np.ones((1, 5)), K, 1, 0.05, 1e-3)
 
 
 def test_loaded_scenes_record_their_tolerance_and_older_datasets_rebuild_their_grid():

@@ -31,8 +31,9 @@ def grid_mesh(depth: np.ndarray, K: np.ndarray, step: int, max_jump: float,
     ``step``-th pixel, the last row and column included), camera frame; a cell's two triangles
     are kept where their three depths are known and within ``1 + max_jump`` of each other.
     ``flat_tolerance`` > 0 merges flat regions (module docstring); 0 keeps every cell."""
-    if not flat_tolerance >= 0:
-        raise ValueError(f"flat_tolerance must be ≥ 0 (relative inverse depth), got {flat_tolerance}")
+    if isinstance(flat_tolerance, bool) or not isinstance(flat_tolerance, (int, float, np.integer, np.floating)) \
+            or not flat_tolerance >= 0:
+        raise ValueError(f"flat_tolerance must be a number ≥ 0 (relative inverse depth), got {flat_tolerance!r}")
     h, w = depth.shape
     us, vs = _grid(w, step), _grid(h, step)
     uu, vv = np.meshgrid(us, vs)
@@ -45,7 +46,7 @@ def grid_mesh(depth: np.ndarray, K: np.ndarray, step: int, max_jump: float,
         keep = [_meshed(zf[p], zf[q], zf[r], max_jump) for p, q, r in ((a, b, c), (b, d, c))]
     merged = np.zeros(a.shape, bool)
     quads = np.zeros((0, 4), np.int64)
-    if flat_tolerance > 0:
+    if flat_tolerance > 0 and min(len(vs), len(us)) >= 2:
         # Cells whose spacing is `step` (the last row and column of cells may be narrower).
         regular = (len(vs) - 1 - int(vs[-1] - vs[-2] != step), len(us) - 1 - int(us[-1] - us[-2] != step))
         quads, merged, z = _merge_flat_cells(z, keep[0] & keep[1], regular, step, flat_tolerance)

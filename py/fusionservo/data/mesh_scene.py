@@ -114,8 +114,7 @@ class MeshScene:
             raise ValueError(f"max_jump must be > 0, got {max_jump}")
         if not 0 < texture_scale <= 1:
             raise ValueError(f"texture_scale must be in (0, 1], got {texture_scale}")
-        positions, texcoords, triangles = grid_mesh(depth, as_float_array(K, "K"), int(step), float(max_jump),
-                                                    float(flat_tolerance))
+        positions, texcoords, triangles = grid_mesh(depth, as_float_array(K, "K"), int(step), float(max_jump), flat_tolerance)
         texture = rgb
         if texture_scale < 1:
             import cv2
