@@ -556,7 +556,11 @@ mod avx2 {
                     }
                 };
             }
-            let beyond = |offsets: __m256i| _mm256_movemask_epi8(_mm256_cmpgt_epi32(offsets, limit_v)) != 0;
+            macro_rules! beyond {
+                ($offsets:expr) => {
+                    _mm256_movemask_epi8(_mm256_cmpgt_epi32($offsets, limit_v)) != 0
+                };
+            }
             // Two blocks of eight at a time, their steps interleaved: one block's chain of
             // dependent steps (a division, conversions, gathers) leaves the core mostly idle.
             let mut xv = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
@@ -564,7 +568,7 @@ mod avx2 {
             while i < n {
                 let (inside_a, top_a, bottom_a, at_a) = locate!(xv);
                 if i + 8 >= n {
-                    if beyond(at_a) {
+                    if beyond!(at_a) {
                         checked!(i);
                     } else {
                         let taps = fetch!(at_a);
@@ -573,7 +577,7 @@ mod avx2 {
                     break;
                 }
                 let (inside_b, top_b, bottom_b, at_b) = locate!(_mm256_add_ps(xv, ps(8.0)));
-                if beyond(at_a) || beyond(at_b) {
+                if beyond!(at_a) || beyond!(at_b) {
                     checked!(i);
                     checked!(i + 8);
                 } else {
